@@ -1,0 +1,1 @@
+"""Shared code of every process: config, models, losses, wire, checkpoints, CLI."""

@@ -1,0 +1,96 @@
+"""Checkpoints that survive crashes.
+
+Each checkpoint is one file written atomically (a3c.runs.atomic_write). ``index.json`` lists
+the kept files with their SHA-256, newest last; it is the pointer to the latest good one and
+is itself replaced atomically after the file it names is on disk. Loading verifies the
+checksum and falls back to the previous good file when the newest is damaged.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from a3c.errors import UserError
+from a3c.runs import atomic_write, read_json, write_json
+
+INDEX = "index.json"
+
+
+def save_checkpoint(folder: Path, payload: dict[str, Any], updates: int, keep: int) -> Path:
+    """Write ``payload`` as ckpt-<updates>.pt, update the index, prune to ``keep`` files."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    data = buf.getvalue()
+    name = f"ckpt-{updates:09d}.pt"
+    atomic_write(folder / name, data)
+    entries = [e for e in _entries(folder) if e["file"] != name]
+    entries.append({"file": name, "sha256": hashlib.sha256(data).hexdigest(),
+                    "updates": updates, "bytes": len(data)})
+    kept, dropped = entries[-keep:], entries[:-keep]
+    write_json(folder / INDEX, {"checkpoints": kept})
+    for e in dropped:
+        (folder / e["file"]).unlink(missing_ok=True)
+    return folder / name
+
+
+def _entries(folder: Path) -> list[dict[str, Any]]:
+    index = read_json(folder / INDEX)
+    if not isinstance(index, dict) or not isinstance(index.get("checkpoints"), list):
+        return []
+    return [e for e in index["checkpoints"]
+            if isinstance(e, dict) and isinstance(e.get("file"), str)
+            and isinstance(e.get("sha256"), str)]
+
+
+def _load_file(path: Path, sha256: str | None) -> dict[str, Any]:
+    data = path.read_bytes()
+    if sha256 is not None and hashlib.sha256(data).hexdigest() != sha256:
+        raise ValueError("checksum mismatch (truncated or corrupt)")
+    obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    if not isinstance(obj, dict) or "model" not in obj or "config" not in obj:
+        raise ValueError("not a checkpoint of this project")
+    return obj
+
+
+def load_checkpoint(path: str | Path, log: Any = None) -> tuple[dict[str, Any], Path]:
+    """The checkpoint at ``path``: a .pt file, a checkpoints folder, or a run folder.
+
+    For a folder, the newest good checkpoint in its index; damaged ones are reported and
+    skipped. Raises UserError when nothing loadable is found.
+    """
+    say = log or (lambda text: print(text, file=sys.stderr))
+    p = Path(path)
+    if p.is_dir() and (p / "checkpoints").is_dir():
+        p = p / "checkpoints"
+    if p.is_dir():
+        entries = _entries(p)
+        if not entries:
+            raise UserError(f"no checkpoint index in {p}")
+        for e in reversed(entries):
+            f = p / e["file"]
+            try:
+                return _load_file(f, e["sha256"]), f
+            except Exception as err:  # torch.load raises many types on damaged files
+                say(f"checkpoint {f} is unusable ({err}); trying the previous one")
+        raise UserError(f"no usable checkpoint in {p}")
+    if not p.is_file():
+        raise UserError(f"checkpoint {p} does not exist")
+    known = {e["file"]: e["sha256"] for e in _entries(p.parent)}
+    try:
+        return _load_file(p, known.get(p.name)), p
+    except Exception as err:
+        raise UserError(f"checkpoint {p} cannot be loaded: {err}") from None
+
+
+def latest_checkpoint(folder: Path) -> Path | None:
+    """The newest checkpoint the index names, if any."""
+    entries = _entries(Path(folder))
+    return Path(folder) / entries[-1]["file"] if entries else None

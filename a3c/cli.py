@@ -1,0 +1,207 @@
+"""Command line: ``a3c {learner,worker,eval,launch}`` and ``launch``.
+
+Flags are generated from the config dataclasses (their field help is the --help text).
+Precedence: defaults < YAML ``--config`` file < flags. Heavy modules (torch, the learner, the
+worker) are imported only by the subcommand that needs them, and by name, so ``a3c`` (shared
+code) does not depend on ``learner`` or ``workers`` at import time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from a3c.config import (
+    LaunchOptions,
+    LearnerOptions,
+    TrainConfig,
+    WorkerOptions,
+    build,
+    field_default,
+    flag,
+    load_yaml,
+)
+from a3c.errors import UserError
+from a3c.presets import preset_for
+
+
+def add_fields(parser: argparse.ArgumentParser, cls: type, title: str,
+               skip: Sequence[str] = ()) -> None:
+    """One flag per dataclass field, its help from the field's metadata."""
+    group = parser.add_argument_group(title)
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        default = field_default(f)
+        help_text = f.metadata.get("help", "")
+        if isinstance(default, bool):
+            group.add_argument(flag(f.name), action=argparse.BooleanOptionalAction,
+                               default=argparse.SUPPRESS,
+                               help=f"{help_text} (default: {default})")
+            continue
+        shown = ",".join(map(str, default)) if isinstance(default, list) else default
+        if isinstance(default, dict):
+            shown = json.dumps(default)
+        choices = f.metadata.get("choices")
+        group.add_argument(flag(f.name), default=argparse.SUPPRESS, choices=choices,
+                           metavar=f.name.upper() if not choices else None,
+                           help=f"{help_text} (default: {shown})")
+
+
+def gather(ns: argparse.Namespace, cls: type, file_values: dict[str, Any]) -> Any:
+    """A validated ``cls`` from the preset, the YAML values and the flags given."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    given = {**file_values, **vars(ns)}
+    values: dict[str, Any] = {}
+    if cls is TrainConfig and getattr(ns, "preset", True):
+        values.update(preset_for(str(given.get("env", TrainConfig.env))))
+    values.update({k: v for k, v in given.items() if k in names})
+    return build(cls, values)
+
+
+def file_values(ns: argparse.Namespace, *classes: type) -> dict[str, Any]:
+    """Settings from --config, checked against the fields of ``classes``."""
+    path = getattr(ns, "config", None)
+    if not path:
+        return {}
+    values = load_yaml(path)
+    known = {f.name for cls in classes for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise UserError(f"config file {path} has unknown settings: {', '.join(unknown)}")
+    return values
+
+
+def _add_config_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE",
+                        help="YAML file of settings (flag names with - or _); flags override it")
+    parser.add_argument("--preset", action=argparse.BooleanOptionalAction, default=True,
+                        help="apply the tuned settings kept for --env, if any, beneath the "
+                             "config file and flags (default: on; see a3c/presets.py)")
+
+
+def _learner_parser(sub: Any) -> None:
+    p = sub.add_parser("learner", help="run the learner (parameter server) of a run",
+                       description="Run the learner: binds a ROUTER, holds the global model, "
+                                   "decides when the run stops and writes the run folder.")
+    _add_config_flag(p)
+    add_fields(p, TrainConfig, "training")
+    add_fields(p, LearnerOptions, "learner")
+    p.set_defaults(func=cmd_learner)
+
+
+def _worker_parser(sub: Any) -> None:
+    p = sub.add_parser("worker", help="run worker process(es) that connect to a learner",
+                       description="Run workers: each connects to the learner, receives the "
+                                   "run's config and parameters, and sends gradients.")
+    add_fields(p, WorkerOptions, "worker")
+    p.set_defaults(func=cmd_worker)
+
+
+def _launch_fields(p: argparse.ArgumentParser) -> None:
+    _add_config_flag(p)
+    add_fields(p, LaunchOptions, "launch")
+    add_fields(p, TrainConfig, "training")
+    add_fields(p, LearnerOptions, "learner")
+
+
+def _eval_parser(sub: Any) -> None:
+    p = sub.add_parser("eval", help="evaluate a checkpoint",
+                       description="Load a checkpoint (weights only) and report the mean and "
+                                   "standard deviation of the return.")
+    p.add_argument("--checkpoint", required=True, metavar="PATH",
+                   help="a checkpoint file, a checkpoints folder or a run folder")
+    p.add_argument("--episodes", type=int, default=20, help="episodes to play (default: 20)")
+    p.add_argument("--env", default=None, help="env spec (default: the run's)")
+    p.add_argument("--seed", type=int, default=12345, help="seed of the eval envs")
+    p.add_argument("--stochastic", action="store_true",
+                   help="sample actions instead of taking the most likely one")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_eval)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="a3c", description="Distributed asynchronous "
+                                     "actor-learner training over ZeroMQ.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _learner_parser(sub)
+    _worker_parser(sub)
+    _eval_parser(sub)
+    launch = sub.add_parser("launch", help="start a learner and N workers and watch them",
+                            description=LAUNCH_DESCRIPTION)
+    _launch_fields(launch)
+    launch.set_defaults(func=cmd_launch)
+    return parser
+
+
+LAUNCH_DESCRIPTION = ("Start one learner and --workers worker processes on this machine, "
+                      "show a live status table, and stop when the run reaches "
+                      "--target-return, --total-steps or --time-limit; then evaluate.")
+
+
+def cmd_learner(ns: argparse.Namespace) -> int:
+    values = file_values(ns, TrainConfig, LearnerOptions, LaunchOptions)
+    cfg = gather(ns, TrainConfig, values)
+    lopts = gather(ns, LearnerOptions, values)
+    return importlib.import_module("learner.main").run_learner(cfg, lopts)
+
+
+def cmd_worker(ns: argparse.Namespace) -> int:
+    opts = gather(ns, WorkerOptions, {})
+    return importlib.import_module("workers.worker").run_worker(opts)
+
+
+def cmd_launch(ns: argparse.Namespace) -> int:
+    from a3c.launcher import launch
+
+    values = file_values(ns, TrainConfig, LearnerOptions, LaunchOptions)
+    return launch(gather(ns, TrainConfig, values), gather(ns, LearnerOptions, values),
+                  gather(ns, LaunchOptions, values))
+
+
+def cmd_eval(ns: argparse.Namespace) -> int:
+    from a3c.evaluate import evaluate_checkpoint
+
+    if ns.episodes < 1:
+        raise UserError("--episodes must be >= 1")
+    result = evaluate_checkpoint(ns.checkpoint, ns.episodes, seed=ns.seed, env=ns.env,
+                                 greedy=not ns.stochastic)
+    if ns.json:
+        print(json.dumps(result))
+    else:
+        print(f"{result['env']}: {result['mean']:.2f} +/- {result['std']:.2f} over "
+              f"{result['episodes']} episodes (checkpoint {result['checkpoint']})")
+    return 0
+
+
+def run(argv: Sequence[str] | None, parser: argparse.ArgumentParser) -> int:
+    ns = parser.parse_args(argv)
+    try:
+        return ns.func(ns)
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        return 130
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The ``a3c`` command."""
+    return run(argv, build_parser())
+
+
+def launch_main(argv: Sequence[str] | None = None) -> int:
+    """The ``launch`` command (the same as ``a3c launch``)."""
+    parser = argparse.ArgumentParser(prog="launch", description=LAUNCH_DESCRIPTION)
+    _launch_fields(parser)
+    parser.set_defaults(func=cmd_launch)
+    return run(argv, parser)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,287 @@
+"""``launch``: one learner and N workers as separate OS processes, supervised, with a live view.
+
+The processes are started with the very entry points a multi-host run starts by hand
+(``a3c learner ...`` and ``a3c worker --connect ...``); the launcher only spawns, restarts,
+watches the learner's status.json and prints the end. It never imports torch.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from a3c.config import LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions, to_argv
+from a3c.errors import UserError
+from a3c.runs import RunDir, default_run_dir, read_json
+from a3c.status import plain_line, rich_table
+
+POLL_S = 0.2
+PLAIN_EVERY_S = 2.0
+WORKER_GRACE_S = 5.0
+LEARNER_GRACE_S = 60.0
+
+
+def _parent_death_signal() -> None:
+    """In the child: get SIGTERM if the launcher dies, so nothing is orphaned (Linux)."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+@dataclass
+class Child:
+    """One supervised process."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    log: IO[bytes] | None = None
+    restarts: deque[float] = field(default_factory=deque)
+    restart_at: float | None = None
+
+    def start(self) -> None:
+        self.log = open(self.log_path, "ab")
+        self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True,
+                                     preexec_fn=_parent_death_signal)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def signal(self, signum: int) -> None:
+        if self.alive():
+            assert self.proc is not None
+            try:
+                self.proc.send_signal(signum)
+            except ProcessLookupError:
+                pass
+
+    def close_log(self) -> None:
+        if self.log is not None:
+            self.log.close()
+            self.log = None
+
+
+def free_port() -> int:
+    """A TCP port free on loopback right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def connect_address(bind: str) -> str:
+    """Where local workers reach a learner bound at ``bind``."""
+    if bind.startswith("ipc://"):
+        return bind
+    host, port = bind[6:].rsplit(":", 1)
+    if host in ("*", "0.0.0.0", "[::]", "::"):
+        host = "127.0.0.1"
+    return f"tcp://{host}:{port}"
+
+
+class Launcher:
+    """Spawns and supervises; the learner decides when the run ends."""
+
+    def __init__(self, cfg: TrainConfig, lopts: LearnerOptions, opts: LaunchOptions):
+        from envs import check_spec
+
+        check_spec(cfg.env)
+        self.cfg, self.opts = cfg, opts
+        bind = lopts.bind
+        if bind.startswith("tcp://") and bind.rsplit(":", 1)[1] in ("*", "0"):
+            bind = f"{bind.rsplit(':', 1)[0]}:{free_port()}"
+        self.run = RunDir(Path(lopts.run_dir) if lopts.run_dir
+                          else default_run_dir(cfg.env, cfg.algo))
+        if self.run.holds_run():
+            raise UserError(f"{self.run.path} already holds a run; pass a new --run-dir")
+        self.run.logs.mkdir(parents=True, exist_ok=True)
+        self.lopts = dataclasses.replace(lopts, bind=bind, run_dir=str(self.run.path))
+        py = [sys.executable, "-m", "a3c.cli"]
+        self.learner = Child("learner", [*py, "learner", *to_argv(cfg), *to_argv(self.lopts)],
+                             self.run.logs / "learner.log")
+        self.workers = []
+        for i in range(opts.workers):
+            wopts = WorkerOptions(connect=connect_address(bind), index=i)
+            self.workers.append(Child(f"worker-{i}", [*py, "worker", *to_argv(wopts)],
+                                      self.run.logs / f"worker-{i}.log"))
+        self.interrupts = 0
+        self.gave_up = False
+
+    def on_signal(self, signum: int, frame: Any) -> None:
+        self.interrupts += 1
+        if self.interrupts == 1:
+            print("\nlaunch: stopping (final checkpoint); press Ctrl-C again to kill",
+                  file=sys.stderr, flush=True)
+            self.learner.signal(signal.SIGTERM)
+        else:
+            for c in [self.learner, *self.workers]:
+                c.signal(signal.SIGKILL)
+
+    def run_all(self) -> int:
+        """Start everything, supervise until the learner exits, clean up; the exit code."""
+        signal.signal(signal.SIGINT, self.on_signal)
+        signal.signal(signal.SIGTERM, self.on_signal)
+        self.learner.start()
+        for w in self.workers:
+            w.start()
+        try:
+            self._supervise()
+        finally:
+            self._shutdown()
+        return self._report()
+
+    def _processes(self) -> dict[str, str]:
+        """Worker name as the learner knows it (host-pid-index) -> process state."""
+        host = socket.gethostname()
+        out = {}
+        for i, w in enumerate(self.workers):
+            if w.proc is not None:
+                state = "running" if w.alive() else f"exited {w.proc.returncode}"
+                if w.restart_at is not None:
+                    state = "restarting"
+                out[f"{host}-{w.proc.pid}-{i}"] = state
+        return out
+
+    def _supervise(self) -> None:
+        live = sys.stdout.isatty() and not self.opts.plain
+        display: Any = None
+        if live:
+            from rich.live import Live
+
+            display = Live(refresh_per_second=4, transient=False)
+            display.start()
+        last_plain = 0.0
+        try:
+            while self.learner.alive():
+                now = time.monotonic()
+                status = read_json(self.run.status)
+                self._restart_workers(now, status if isinstance(status, dict) else {})
+                if isinstance(status, dict):
+                    if display is not None:
+                        display.update(rich_table(status, self._processes()))
+                    elif now - last_plain >= PLAIN_EVERY_S:
+                        last_plain = now
+                        print(plain_line(status), flush=True)
+                elif display is not None:
+                    display.update("starting the learner and workers...")
+                self._wait_learner(POLL_S)
+        finally:
+            if display is not None:
+                status = read_json(self.run.status)
+                if isinstance(status, dict):
+                    display.update(rich_table(status, self._processes()))
+                display.stop()
+
+    def _restart_workers(self, now: float, status: dict[str, Any]) -> None:
+        if status.get("stop_reason") or self.interrupts or self.gave_up:
+            return
+        for w in self.workers:
+            # A worker exits 0 only when told to stop; anything else is a failure to repair.
+            if w.alive() or (w.proc is not None and w.proc.returncode == 0):
+                continue
+            if w.restart_at is None:
+                code = w.proc.returncode if w.proc is not None else None
+                while w.restarts and now - w.restarts[0] > 600:
+                    w.restarts.popleft()
+                if len(w.restarts) >= self.opts.max_restarts:
+                    print(f"launch: {w.name} died {len(w.restarts) + 1} times in 10 minutes "
+                          f"(last exit {code}); giving up, see {w.log_path}",
+                          file=sys.stderr, flush=True)
+                    self.gave_up = True
+                    self.learner.signal(signal.SIGTERM)
+                    return
+                delay = min(30.0, 2.0 ** len(w.restarts))
+                print(f"launch: {w.name} exited with {code}; restarting in {delay:.0f}s",
+                      file=sys.stderr, flush=True)
+                w.restart_at = now + delay
+                w.close_log()
+            elif now >= w.restart_at:
+                w.restarts.append(now)
+                w.restart_at = None
+                w.start()
+
+    def _wait_learner(self, seconds: float) -> None:
+        assert self.learner.proc is not None
+        try:
+            self.learner.proc.wait(timeout=seconds)
+        except subprocess.TimeoutExpired:
+            pass
+
+    def _shutdown(self) -> None:
+        """Give the learner time to finish, then workers their stop, then force."""
+        self._wait_learner(LEARNER_GRACE_S)
+        self.learner.signal(signal.SIGKILL)
+        for sig, grace in ((None, WORKER_GRACE_S), (signal.SIGTERM, 2.0),
+                           (signal.SIGKILL, 2.0)):
+            deadline = time.monotonic() + grace
+            for w in self.workers:
+                if sig is not None:
+                    w.signal(sig)
+                if w.proc is not None:
+                    try:
+                        w.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                    except subprocess.TimeoutExpired:
+                        pass
+        for c in [self.learner, *self.workers]:
+            if c.proc is not None:
+                c.proc.wait()
+            c.close_log()
+
+    def _report(self) -> int:
+        code = self.learner.proc.returncode if self.learner.proc is not None else 1
+        summary = read_json(self.run.summary)
+        if not isinstance(summary, dict):
+            print(f"launch: the learner exited with {code} before finishing the run; "
+                  f"its log ({self.learner.log_path}) ends:", file=sys.stderr)
+            print(_tail(self.learner.log_path), file=sys.stderr, flush=True)
+            return code if code else 1
+        print(summary_text(summary), flush=True)
+        if self.gave_up:
+            return 1
+        return code
+
+
+def summary_text(s: dict[str, Any]) -> str:
+    """The final one-screen summary of a run."""
+    reason = s.get("stop_reason")
+    window = s.get("return_window")
+    if s.get("solved"):
+        head = (f"solved: mean return of the last episodes {window:.1f} >= "
+                f"{s.get('target_return')}")
+    else:
+        head = f"not solved (stopped by {reason})"
+    lines = [
+        head,
+        f"  {s['env_steps']:,} env steps, {s['updates']:,} updates, {s['episodes']:,} "
+        f"episodes in {s['wall_s']:.1f}s of training",
+    ]
+    if s.get("eval_episodes"):
+        lines.append(f"  evaluation: {s['eval_return_mean']:.2f} +/- {s['eval_return_std']:.2f} "
+                     f"over {s['eval_episodes']} episodes")
+    lines += [f"  run folder:  {s['run_dir']}",
+              f"  checkpoint:  {s['checkpoint']}",
+              f"  TensorBoard: tensorboard --logdir {s['tensorboard_logdir']}"]
+    return "\n".join(lines)
+
+
+def _tail(path: Path, lines: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return "(no log)"
+
+
+def launch(cfg: TrainConfig, lopts: LearnerOptions, opts: LaunchOptions) -> int:
+    """Run ``launch`` to its end; the exit code."""
+    return Launcher(cfg, lopts, opts).run_all()

@@ -1,0 +1,80 @@
+"""Metrics written by the learner alone: metrics.csv rows and TensorBoard scalars.
+
+Tags follow the common TensorBoard layout (charts/*, losses/*, transport/*); the CSV has one
+column per tag after wall_s, env_steps and updates.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import Any
+
+COLUMNS = (
+    "charts/episodic_return",  # mean return of the episodes finished in the interval
+    "charts/episodic_length",
+    "charts/return_window",  # mean of the last --target-window episodes (the stop rule)
+    "charts/episodes",
+    "charts/SPS",
+    "charts/updates_per_s",
+    "charts/learning_rate",
+    "losses/policy_loss",
+    "losses/value_loss",
+    "losses/entropy",
+    "losses/grad_norm",
+    "transport/staleness",
+    "transport/dropped_stale",
+    "transport/rejected",
+    "transport/live_workers",
+    "transport/bytes_in_per_s",
+    "transport/bytes_out_per_s",
+    "transport/bytes_per_update",
+    "transport/worker_wait_frac",
+)
+
+
+class MetricsLogger:
+    """Appends rows to metrics.csv and the same scalars to TensorBoard event files."""
+
+    def __init__(self, folder: Path, *, tensorboard: bool = True):
+        self.folder = Path(folder)
+        path = self.folder / "metrics.csv"
+        new = not path.exists()
+        self._file = open(path, "a", newline="")
+        self._csv = csv.writer(self._file)
+        if new:
+            self._csv.writerow(["wall_s", "env_steps", "updates", *COLUMNS])
+            self._file.flush()
+        self._tb: Any = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(log_dir=str(self.folder), flush_secs=10)
+
+    def row(self, wall_s: float, env_steps: int, updates: int,
+            values: dict[str, float | None]) -> None:
+        """One CSV row (missing or non-finite values left empty) and its TensorBoard scalars."""
+        unknown = set(values) - set(COLUMNS)
+        if unknown:
+            raise KeyError(f"unknown metric tags {sorted(unknown)}")
+        cells = []
+        for tag in COLUMNS:
+            v = values.get(tag)
+            ok = v is not None and math.isfinite(v)
+            cells.append(f"{v:.6g}" if ok else "")
+            if ok and self._tb is not None:
+                self._tb.add_scalar(tag, v, env_steps, walltime=None)
+        self._csv.writerow([f"{wall_s:.3f}", env_steps, updates, *cells])
+        self._file.flush()
+
+    def episode(self, ret: float, length: int, env_steps: int) -> None:
+        """One finished episode (TensorBoard only; the CSV has interval means)."""
+        if self._tb is not None:
+            self._tb.add_scalar("charts/episode_return", ret, env_steps)
+            self._tb.add_scalar("charts/episode_length", length, env_steps)
+
+    def close(self) -> None:
+        if self._tb is not None:
+            self._tb.close()
+        self._file.close()

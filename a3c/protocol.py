@@ -1,0 +1,247 @@
+"""The wire protocol: message kinds, the protocol version, encode and validating decode.
+
+A message is a multipart frame list. Frame 0 is a msgpack header; frames 1..n are raw tensor
+buffers described by the header (name, dtype, shape). Receivers build arrays with
+``np.frombuffer`` over the received frames, so nothing is copied and nothing is pickled.
+
+Header keys (short, because they travel with every message):
+    p  protocol version        k  kind           r  run id        w  worker id
+    s  sequence number         v  parameter version               b  body (a msgpack map)
+    t  [[name, dtype, shape], ...] for frames 1..n
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+PROTOCOL_VERSION = 1
+
+HELLO = "hello"  # worker -> learner: I am here (body: host, pid, model signature if known)
+WELCOME = "welcome"  # learner -> worker: run id, config, signature, slot; tensor: params
+GRADIENTS = "gradients"  # worker -> learner: flat gradient at version v; body: stats
+ROLLOUT = "rollout"  # worker -> learner: trajectories (PPO)
+TRANSITIONS = "transitions"  # worker -> learner: transition batches (DQN, tabular Q)
+PARAMS = "params"  # learner -> worker: flat parameters at version v
+HEARTBEAT = "heartbeat"  # worker -> learner: still alive; body: stats
+STATS = "stats"  # worker -> learner: episodes and counters only
+ERROR = "error"  # either way: body {"reason": code, "detail": text}
+STOP = "stop"  # learner -> worker: the run is over (body: why)
+
+KINDS = frozenset({HELLO, WELCOME, GRADIENTS, ROLLOUT, TRANSITIONS, PARAMS, HEARTBEAT, STATS,
+                   ERROR, STOP})
+
+DTYPES = frozenset({"float32", "float16", "float64", "uint8", "int8", "int32", "int64", "bool"})
+FLOAT_DTYPES = frozenset({"float32", "float16", "float64"})
+
+MAX_HEADER_BYTES = 1 << 20
+MAX_TENSORS = 64
+MAX_DIMS = 8
+DEFAULT_MAX_BYTES = 256 << 20
+
+# Rejection reasons: each is a counter on the learner (transport/rejected_<reason>).
+REASONS = ("frames", "too_large", "msgpack", "header", "version", "kind", "dtype", "size",
+           "shape", "nonfinite", "run_id", "unknown_worker", "signature", "body", "unexpected")
+
+
+class ProtocolError(Exception):
+    """A message that must be rejected; ``reason`` is one of REASONS."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass
+class Message:
+    """One decoded (or to-be-encoded) message."""
+
+    kind: str
+    run_id: str = ""
+    worker_id: str = ""
+    seq: int = 0
+    version: int = 0
+    body: dict[str, Any] = field(default_factory=dict)
+    tensors: dict[str, np.ndarray] = field(default_factory=dict)
+    nbytes: int = 0
+
+
+def encode(msg: Message) -> list[Any]:
+    """Frames for ``msg``: the packed header, then each tensor's buffer (not copied)."""
+    specs = []
+    buffers = []
+    for name, arr in msg.tensors.items():
+        arr = np.ascontiguousarray(arr)
+        specs.append([name, arr.dtype.name, list(arr.shape)])
+        buffers.append(arr.data.cast("B") if arr.nbytes else b"")
+    header = {"p": PROTOCOL_VERSION, "k": msg.kind, "r": msg.run_id, "w": msg.worker_id,
+              "s": msg.seq, "v": msg.version, "b": msg.body, "t": specs}
+    return [msgpack.packb(header, use_bin_type=True), *buffers]
+
+
+def _buffer(frame: Any) -> memoryview:
+    """The bytes of a received frame (zmq.Frame or bytes-like) without copying."""
+    buf = getattr(frame, "buffer", frame)
+    return memoryview(buf)
+
+
+def decode(frames: Sequence[Any], *, max_bytes: int = DEFAULT_MAX_BYTES,
+           kinds: frozenset[str] = KINDS) -> Message:
+    """Validate and decode ``frames``; raise ProtocolError with a reason on anything off.
+
+    Checks: frame count, total size, msgpack header (with size limits), its fields and types,
+    protocol version, kind, and for each tensor: dtype allowlist, shape, byte size equal to
+    dtype x shape, finite values. Shapes against the model and the run id are checked by the
+    receiver, which knows them (see ``require``).
+    """
+    if not frames:
+        raise ProtocolError("frames", "empty message")
+    views = [_buffer(f) for f in frames]
+    total = sum(v.nbytes for v in views)
+    if total > max_bytes:
+        raise ProtocolError("too_large", f"{total} bytes exceeds the limit of {max_bytes}")
+    if views[0].nbytes > MAX_HEADER_BYTES:
+        raise ProtocolError("too_large", f"header of {views[0].nbytes} bytes")
+    limit = views[0].nbytes
+    try:
+        header = msgpack.unpackb(views[0], raw=False, strict_map_key=True, max_str_len=limit,
+                                 max_bin_len=limit, max_array_len=limit, max_map_len=limit,
+                                 max_ext_len=0)
+    except Exception as e:  # msgpack raises several unrelated types on garbage
+        raise ProtocolError("msgpack",
+                            f"header is not valid msgpack ({type(e).__name__})") from None
+    if not isinstance(header, dict):
+        raise ProtocolError("header", "header is not a map")
+    version = header.get("p")
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise ProtocolError("header", "missing protocol version")
+    if version != PROTOCOL_VERSION:
+        raise ProtocolError("version", f"protocol {version}, expected {PROTOCOL_VERSION}")
+    kind = header.get("k")
+    if not isinstance(kind, str) or kind not in kinds:
+        raise ProtocolError("kind", f"unknown kind {kind!r}")
+    run_id, worker_id = header.get("r"), header.get("w")
+    seq, pver = header.get("s"), header.get("v")
+    body = header.get("b", {})
+    specs = header.get("t", [])
+    if not isinstance(run_id, str) or not isinstance(worker_id, str):
+        raise ProtocolError("header", "run id and worker id must be strings")
+    if not (_is_int(seq) and _is_int(pver) and seq >= 0 and pver >= 0):  # type: ignore[operator]
+        raise ProtocolError("header", "sequence number and version must be non-negative integers")
+    if not isinstance(body, dict) or not isinstance(specs, list):
+        raise ProtocolError("header", "body must be a map and tensor specs a list")
+    if len(specs) > MAX_TENSORS:
+        raise ProtocolError("header", f"{len(specs)} tensors (at most {MAX_TENSORS})")
+    if len(specs) != len(views) - 1:
+        raise ProtocolError("frames", f"header names {len(specs)} tensors, got {len(views) - 1}")
+    tensors = {}
+    for spec, view in zip(specs, views[1:], strict=True):
+        name, arr = _tensor(spec, view)
+        if name in tensors:
+            raise ProtocolError("header", f"tensor {name!r} twice")
+        tensors[name] = arr
+    return Message(kind=kind, run_id=run_id, worker_id=worker_id, seq=int(seq),  # type: ignore[arg-type]
+                   version=int(pver), body=body, tensors=tensors, nbytes=total)  # type: ignore[arg-type]
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _tensor(spec: Any, view: memoryview) -> tuple[str, np.ndarray]:
+    if not (isinstance(spec, list) and len(spec) == 3):
+        raise ProtocolError("header", "tensor spec must be [name, dtype, shape]")
+    name, dtype, shape = spec
+    if not isinstance(name, str) or not isinstance(shape, list):
+        raise ProtocolError("header", "tensor name must be a string and shape a list")
+    if not isinstance(dtype, str) or dtype not in DTYPES:
+        raise ProtocolError("dtype", f"dtype {dtype!r} of {name!r} is not allowed")
+    if len(shape) > MAX_DIMS or not all(_is_int(d) and d >= 0 for d in shape):
+        raise ProtocolError("shape", f"bad shape {shape!r} for {name!r}")
+    itemsize = np.dtype(dtype).itemsize
+    expected = math.prod(shape) * itemsize
+    if expected != view.nbytes:
+        raise ProtocolError("size", f"{name!r}: {view.nbytes} bytes for {dtype}{shape}, "
+                                    f"expected {expected}")
+    arr = np.frombuffer(view, dtype=dtype).reshape(shape)
+    if dtype in FLOAT_DTYPES and arr.size and not np.isfinite(arr).all():
+        raise ProtocolError("nonfinite", f"{name!r} holds NaN or Inf")
+    return name, arr
+
+
+def require(msg: Message, shapes: Mapping[str, tuple[int, ...]],
+            dtypes: Mapping[str, str] | None = None) -> None:
+    """Check that ``msg`` carries exactly the named tensors with these shapes (and dtypes)."""
+    if set(msg.tensors) != set(shapes):
+        raise ProtocolError("shape", f"{msg.kind} carries {sorted(msg.tensors)}, "
+                                     f"expected {sorted(shapes)}")
+    for name, shape in shapes.items():
+        arr = msg.tensors[name]
+        if tuple(arr.shape) != tuple(shape):
+            raise ProtocolError("shape", f"{name!r} has shape {tuple(arr.shape)}, "
+                                         f"expected {tuple(shape)}")
+        if dtypes and name in dtypes and arr.dtype.name != dtypes[name]:
+            raise ProtocolError("dtype", f"{name!r} is {arr.dtype.name}, expected {dtypes[name]}")
+
+
+def error_message(reason: str, detail: str, *, run_id: str = "", seq: int = 0) -> Message:
+    """An error reply a human can read."""
+    return Message(kind=ERROR, run_id=run_id, seq=seq, body={"reason": reason, "detail": detail})
+
+
+MAX_EPISODES_PER_MESSAGE = 100_000
+
+
+@dataclass
+class Stats:
+    """What a worker reports with its payloads: env steps since its last report, finished
+    episodes as (return, length), its own steps per second, the seconds it spent waiting on
+    the wire since its last report, and loss terms by name."""
+
+    steps: int = 0
+    episodes: list[tuple[float, int]] = field(default_factory=list)
+    sps: float = 0.0
+    wait_s: float = 0.0
+    losses: dict[str, float] = field(default_factory=dict)
+
+    def to_body(self) -> dict[str, Any]:
+        return {"steps": self.steps, "episodes": [list(e) for e in self.episodes],
+                "sps": self.sps, "wait_s": self.wait_s, "losses": self.losses}
+
+
+def parse_stats(body: Mapping[str, Any]) -> Stats:
+    """Validate the stats part of a worker's body (absent keys mean nothing to report)."""
+    steps = body.get("steps", 0)
+    sps = body.get("sps", 0.0)
+    wait_s = body.get("wait_s", 0.0)
+    episodes = body.get("episodes", [])
+    losses = body.get("losses", {})
+    if not _is_int(steps) or steps < 0 or steps > 1 << 40:
+        raise ProtocolError("body", f"bad step count {steps!r}")
+    if not _finite_number(sps) or sps < 0:
+        raise ProtocolError("body", f"bad sps {sps!r}")
+    if not _finite_number(wait_s) or wait_s < 0:
+        raise ProtocolError("body", f"bad wait_s {wait_s!r}")
+    if not isinstance(episodes, list) or len(episodes) > MAX_EPISODES_PER_MESSAGE:
+        raise ProtocolError("body", "episodes must be a list of [return, length]")
+    parsed = []
+    for ep in episodes:
+        if not (isinstance(ep, list) and len(ep) == 2 and _finite_number(ep[0])
+                and _is_int(ep[1]) and ep[1] >= 0):
+            raise ProtocolError("body", f"bad episode {ep!r}")
+        parsed.append((float(ep[0]), int(ep[1])))
+    if not isinstance(losses, dict) or len(losses) > 64 or not all(
+            isinstance(k, str) and _finite_number(v) for k, v in losses.items()):
+        raise ProtocolError("body", "losses must map names to finite numbers")
+    return Stats(steps=steps, episodes=parsed, sps=float(sps), wait_s=float(wait_s),
+                 losses={k: float(v) for k, v in losses.items()})
+
+
+def _finite_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)

@@ -1,0 +1,93 @@
+"""Stepping a vector env with a policy: the one loop shared by rollouts and evaluation.
+
+The vector env autoresets in NEXT_STEP mode. After an episode ends at step t (the env returns
+its real final observation), step t+1 is a *reset step*: the env ignores the action, returns
+the first observation of the next episode, reward 0 and no done flags. That step is not a real
+transition (``valid`` is False) and carries no loss. Its forward pass is still useful: it is
+the value of the final observation, which bootstraps a truncated episode.
+
+LSTM state is kept through the reset step (so V(final observation) sees the episode's
+history) and zeroed after it, so the next episode starts from a zero state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from a3c.models import ActorCritic, State
+
+
+@dataclass
+class Transition:
+    """One vector step's outcome, arrays of shape [N]."""
+
+    reward: np.ndarray
+    terminated: np.ndarray
+    done: np.ndarray
+    valid: np.ndarray
+    ended: np.ndarray  # indices of the envs whose episode ended at this step
+    ended_returns: np.ndarray  # and those episodes' returns
+
+
+class Stepper:
+    """A vector env, its current observations, per-env LSTM state and episode tallies."""
+
+    def __init__(self, venv: gym.vector.VectorEnv, model: ActorCritic, seed: int | None):
+        self.venv = venv
+        self.model = model
+        self.n = venv.num_envs
+        self.obs, _ = venv.reset(seed=seed)
+        self.state: State = model.initial_state(self.n)
+        self.prev_done = np.zeros(self.n, dtype=bool)
+        self.ep_return = np.zeros(self.n, dtype=np.float64)
+        self.ep_length = np.zeros(self.n, dtype=np.int64)
+        self.finished: list[tuple[float, int]] = []
+
+    def reset_model_state(self) -> None:
+        """Zero the LSTM state (new parameters from an unrelated run)."""
+        self.state = self.model.initial_state(self.n)
+
+    @torch.inference_mode()
+    def policy(self) -> tuple[torch.Tensor, torch.Tensor, State]:
+        """Logits [N, A], values [N] and next LSTM state for the current observations."""
+        return self.model.step(torch.from_numpy(np.asarray(self.obs)), self.state)
+
+    def advance(self, actions: np.ndarray, next_state: State) -> Transition:
+        """Step every env with ``actions`` and carry the state produced by ``policy``."""
+        obs, reward, terminated, truncated, _ = self.venv.step(actions)
+        valid = ~self.prev_done
+        done = terminated | truncated
+        reward = np.asarray(reward, dtype=np.float32)
+        self.ep_return += reward
+        self.ep_length += valid
+        ended = np.flatnonzero(done)
+        ended_returns = self.ep_return[ended]
+        if ended.size:
+            for i in ended:
+                self.finished.append((float(self.ep_return[i]), int(self.ep_length[i])))
+            self.ep_return[ended] = 0.0
+            self.ep_length[ended] = 0
+        if next_state is not None:
+            if self.prev_done.any():
+                keep = torch.from_numpy(valid.astype(np.float32)).unsqueeze(-1)
+                next_state = (next_state[0] * keep, next_state[1] * keep)
+        self.state = next_state
+        self.prev_done = done
+        self.obs = obs
+        return Transition(reward, np.asarray(terminated), done, valid, ended, ended_returns)
+
+    def take_finished(self) -> list[tuple[float, int]]:
+        """Episodes (return, length) finished since the last call."""
+        out, self.finished = self.finished, []
+        return out
+
+
+def sample_actions(logits: torch.Tensor, greedy: bool = False) -> np.ndarray:
+    """Actions from policy logits: sampled, or the argmax when ``greedy``."""
+    if greedy:
+        return logits.argmax(-1).numpy()
+    return torch.multinomial(torch.softmax(logits, -1), 1).squeeze(-1).numpy()

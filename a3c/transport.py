@@ -1,0 +1,73 @@
+"""Socket helpers shared by the learner and the workers: creation, options, send, receive.
+
+Every socket closes with LINGER 0 so that a process never hangs on exit waiting to flush,
+and every receive is preceded by a poll with a timeout (see the callers).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import zmq
+
+from a3c.errors import UserError
+from a3c.protocol import Message, encode
+
+HIGH_WATER_MARK = 1000
+
+
+def _socket(ctx: zmq.Context, kind: int, max_bytes: int) -> zmq.Socket:
+    """A socket that never lingers on close, drops oversized messages, and bounds its queues."""
+    sock = ctx.socket(kind)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.MAXMSGSIZE, max_bytes)
+    sock.setsockopt(zmq.RCVHWM, HIGH_WATER_MARK)
+    sock.setsockopt(zmq.SNDHWM, HIGH_WATER_MARK)
+    return sock
+
+
+def bind_router(ctx: zmq.Context, address: str, *, max_bytes: int) -> tuple[zmq.Socket, str]:
+    """A ROUTER bound to ``address``; returns it and the endpoint actually bound."""
+    sock = _socket(ctx, zmq.ROUTER, max_bytes)
+    # A worker that reconnects with its old identity takes over its old route.
+    sock.setsockopt(zmq.ROUTER_HANDOVER, 1)
+    # Sending to a peer that is gone raises instead of dropping silently, so it can be counted.
+    sock.setsockopt(zmq.ROUTER_MANDATORY, 1)
+    try:
+        sock.bind(address)
+    except zmq.ZMQError as e:
+        sock.close(0)
+        if e.errno == zmq.EADDRINUSE:
+            raise UserError(f"address {address} is already in use (another learner?); "
+                            f"pass --bind with a free port") from None
+        raise UserError(f"cannot bind {address}: {e.strerror}") from None
+    endpoint = sock.getsockopt(zmq.LAST_ENDPOINT)
+    return sock, endpoint.decode() if isinstance(endpoint, bytes) else str(endpoint)
+
+
+def connect_dealer(ctx: zmq.Context, address: str, identity: bytes, *,
+                   max_bytes: int) -> zmq.Socket:
+    """A DEALER with a stable identity connected to ``address`` (connects lazily)."""
+    sock = _socket(ctx, zmq.DEALER, max_bytes)
+    sock.setsockopt(zmq.IDENTITY, identity)
+    try:
+        sock.connect(address)
+    except zmq.ZMQError as e:
+        sock.close(0)
+        raise UserError(f"cannot connect to {address}: {e.strerror}") from None
+    return sock
+
+
+def send(sock: zmq.Socket, msg: Message, identity: bytes | None = None,
+         copy: bool = False) -> int:
+    """Send ``msg`` (to ``identity`` on a ROUTER); returns the bytes sent."""
+    frames: list[Any] = encode(msg)
+    if identity is not None:
+        frames.insert(0, identity)
+    sock.send_multipart(frames, copy=copy, flags=zmq.NOBLOCK)
+    return sum(memoryview(f).nbytes for f in frames)
+
+
+def recv(sock: zmq.Socket) -> list[zmq.Frame]:
+    """Receive one multipart message without copying (raises zmq.Again when none is ready)."""
+    return sock.recv_multipart(copy=False, flags=zmq.NOBLOCK)

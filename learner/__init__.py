@@ -1,0 +1,1 @@
+"""The learner process: socket loop and update rules."""

@@ -1,0 +1,205 @@
+"""The command line: help, config precedence, and every user error as one clear message."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import socket
+from pathlib import Path
+
+import pytest
+
+from a3c.cli import build_parser, gather, launch_main
+from a3c.config import LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions, flag, to_argv
+from a3c.errors import UserError
+from tests.conftest import cli, free_port
+
+
+def no_traceback(proc) -> None:
+    assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout
+
+
+def test_launch_help_documents_every_flag(capsys):
+    with pytest.raises(SystemExit) as e:
+        launch_main(["--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    for cls in (TrainConfig, LearnerOptions, LaunchOptions):
+        for f in dataclasses.fields(cls):
+            assert flag(f.name) in text, f.name
+    for name in ("--workers", "--env", "--algo", "--envs-per-worker", "--t-max", "--lr", "--gamma",
+                 "--seed", "--total-steps", "--time-limit", "--target-return", "--run-dir",
+                 "--bind", "--config"):
+        assert name in text
+
+
+def parse(*argv: str):
+    ns = build_parser().parse_args(["learner", *argv])
+    return ns
+
+
+def test_precedence_defaults_preset_file_flags(tmp_path):
+    cfg_file = tmp_path / "c.yaml"
+    cfg_file.write_text("lr: 0.002\nt-max: 9\nenv_kwargs: {}\n")
+    from a3c.cli import file_values
+
+    ns = parse("--config", str(cfg_file), "--t-max", "11")
+    cfg = gather(ns, TrainConfig, file_values(ns, TrainConfig, LearnerOptions, LaunchOptions))
+    assert cfg.lr == 0.002 and cfg.t_max == 11  # file over preset, flag over file
+    assert cfg.envs_per_worker == 32  # from the CartPole-v1 preset
+    ns = parse("--no-preset")
+    cfg = gather(ns, TrainConfig, {})
+    assert cfg.envs_per_worker == TrainConfig.envs_per_worker and cfg.lr == 7e-4
+
+
+def test_to_argv_round_trips_every_field():
+    cfg = TrainConfig(lr=0.123, hidden=[3, 4], lstm=True, env_kwargs={"a": [1, 2]},
+                      target_return=-12.5, lr_anneal=False, time_limit=2.0)
+    ns = build_parser().parse_args(["learner", "--no-preset", *to_argv(cfg)])
+    assert gather(ns, TrainConfig, {}) == cfg
+    w = WorkerOptions(connect="tcp://10.0.0.1:6000", request_timeout=1.5)
+    ns = build_parser().parse_args(["worker", *to_argv(w)])
+    assert gather(ns, WorkerOptions, {}) == w
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--lr", "-1"], "--lr must be > 0"),
+    (["--t-max", "zero"], "--t-max expects int"),
+    (["--gamma", "1.5"], "--gamma must be <= 1.0"),
+    (["--hidden", "64,x"], "--hidden expects comma-separated integers"),
+    (["--env-kwargs", "[1]"], "--env-kwargs expects JSON object"),
+    (["--target-return", "lots"], "--target-return must be a number"),
+    (["--bind", "localhost:5555"], "--bind must look like tcp://HOST:PORT"),
+    (["--bind", "tcp://0.0.0.0:5555"], "pass --insecure"),
+])
+def test_bad_values_are_one_message(argv, message, capsys):
+    ns = parse(*argv)
+    with pytest.raises(UserError) as e:
+        gather(ns, TrainConfig, {})
+        gather(ns, LearnerOptions, {})
+    assert message in str(e.value)
+
+
+def test_bad_flag_value_exits_2_without_traceback(tmp_path):
+    proc = cli("launch", "--lr", "-1", "--run-dir", str(tmp_path / "r"))
+    assert proc.returncode == 2 and "error: --lr must be > 0" in proc.stderr
+    no_traceback(proc)
+    assert not (tmp_path / "r").exists()
+
+
+def test_config_file_errors(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("lr: [oops\n")
+    proc = cli("launch", "--config", str(bad))
+    assert proc.returncode == 2 and "not valid YAML" in proc.stderr
+    unknown = tmp_path / "unknown.yaml"
+    unknown.write_text("learning_rate: 0.1\n")
+    proc = cli("launch", "--config", str(unknown))
+    assert proc.returncode == 2 and "unknown settings: learning_rate" in proc.stderr
+    proc = cli("launch", "--config", str(tmp_path / "missing.yaml"))
+    assert proc.returncode == 2 and "does not exist" in proc.stderr
+    no_traceback(proc)
+
+
+def test_unknown_env_is_reported(tmp_path):
+    proc = cli("launch", "--env", "NoSuchEnv-v9", "--run-dir", str(tmp_path / "r"))
+    assert proc.returncode == 2 and "unknown env 'NoSuchEnv-v9'" in proc.stderr
+    no_traceback(proc)
+
+
+def test_port_in_use_is_reported_and_nothing_is_written(tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        proc = cli("learner", "--bind", f"tcp://127.0.0.1:{port}", "--run-dir",
+                   str(tmp_path / "r"))
+    assert proc.returncode == 2 and "already in use" in proc.stderr
+    no_traceback(proc)
+    assert not (tmp_path / "r").exists()
+
+
+def test_unreachable_learner_retries_visibly_then_gives_up():
+    port = free_port()
+    proc = cli("worker", "--connect", f"tcp://127.0.0.1:{port}", "--request-timeout", "0.3",
+               "--max-backoff", "0.4", "--give-up-after", "1.5", timeout=30)
+    assert proc.returncode == 2
+    assert proc.stderr.count("reconnecting in") >= 2
+    assert "giving up" in proc.stderr
+    no_traceback(proc)
+
+
+def test_missing_checkpoint_is_reported(tmp_path):
+    proc = cli("eval", "--checkpoint", str(tmp_path / "nope.pt"))
+    assert proc.returncode == 2 and "does not exist" in proc.stderr
+    no_traceback(proc)
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """A short bounded launch run (no stop on return) with several checkpoints."""
+    run_dir = tmp_path_factory.mktemp("runs") / "short"
+    proc = cli("launch", "--workers", "2", "--plain", "--run-dir", str(run_dir),
+               "--bind", f"tcp://127.0.0.1:{free_port()}", "--total-steps", "60000",
+               "--target-return", "none", "--checkpoint-every", "0.3", "--eval-episodes", "4",
+               timeout=180)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return run_dir, proc
+
+
+def test_short_launch_writes_a_readable_run(short_run):
+    run_dir, proc = short_run
+    summary = json.loads((run_dir / "summary.json").read_text())
+    for key in ("solved", "env_steps", "updates", "wall_s", "eval_return_mean", "eval_return_std",
+                "eval_episodes", "algo", "env"):
+        assert key in summary
+    assert summary["solved"] is False and summary["stop_reason"] == "total_steps"
+    assert summary["env_steps"] >= 60000 and summary["updates"] > 0
+    assert summary["eval_episodes"] == 4 and summary["algo"] == "a3c"
+    assert Path(summary["checkpoint"]).is_file()
+    assert (run_dir / "config.yaml").is_file()
+    assert list(run_dir.glob("events.out.tfevents.*"))
+    header = (run_dir / "metrics.csv").read_text().splitlines()[0]
+    assert "charts/episodic_return" in header and "transport/staleness" in header
+    # plain status lines and the final summary are on stdout
+    assert "state=training" in proc.stdout and f"run folder:  {run_dir}" in proc.stdout
+    assert "tensorboard --logdir" in proc.stdout
+
+
+def test_eval_loads_the_checkpoint(short_run):
+    run_dir, _ = short_run
+    proc = cli("eval", "--checkpoint", str(run_dir), "--episodes", "3", "--json", check=True)
+    result = json.loads(proc.stdout)
+    assert result["episodes"] == 3 and result["env"] == "CartPole-v1"
+    assert 1 <= result["mean"] <= 500
+
+
+def test_a_run_folder_is_never_overwritten(short_run):
+    run_dir, _ = short_run
+    before = (run_dir / "summary.json").read_bytes()
+    proc = cli("launch", "--run-dir", str(run_dir))
+    assert proc.returncode == 2 and "already holds a run" in proc.stderr
+    assert (run_dir / "summary.json").read_bytes() == before
+
+
+def test_corrupt_latest_checkpoint_falls_back_to_the_previous(short_run, tmp_path):
+    import shutil
+
+    run_dir, _ = short_run
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    index = json.loads((copy / "checkpoints" / "index.json").read_text())["checkpoints"]
+    assert len(index) >= 2, index
+    latest = copy / "checkpoints" / index[-1]["file"]
+    latest.write_bytes(latest.read_bytes()[:100])  # truncated
+    proc = cli("eval", "--checkpoint", str(copy), "--episodes", "2", "--json", check=True)
+    assert "is unusable" in proc.stderr and index[-2]["file"] in json.loads(proc.stdout)[
+        "checkpoint"]
+    proc = cli("eval", "--checkpoint", str(latest))
+    assert proc.returncode == 2 and "cannot be loaded" in proc.stderr
+    no_traceback(proc)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint")
+    proc = cli("eval", "--checkpoint", str(garbage))
+    assert proc.returncode == 2 and "cannot be loaded" in proc.stderr
+    no_traceback(proc)

@@ -1,0 +1,112 @@
+"""Learning over real processes and real loopback TCP (seeded, budgeted, honest thresholds).
+
+A3C is asynchronous, so a seed fixes the envs and initial weights but not the interleaving;
+the budgets leave room for that: these runs typically need a fifth of them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT, cli, free_port
+
+pytestmark = pytest.mark.slow
+
+BUDGET = ["--total-steps", "1500000", "--time-limit", "150"]
+
+
+def summary(run_dir: Path) -> dict:
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+def test_launch_two_workers_learns_cartpole(tmp_path):
+    run_dir = tmp_path / "run"
+    t0 = time.monotonic()
+    proc = cli("launch", "--workers", "2", "--plain", "--seed", "3", "--run-dir", str(run_dir),
+               "--bind", f"tcp://127.0.0.1:{free_port()}", "--target-return", "195", *BUDGET,
+               timeout=180)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert time.monotonic() - t0 < 180
+    s = summary(run_dir)
+    assert s["solved"] and s["return_window"] >= 195, s
+    assert s["env_steps"] <= 1_500_000 and s["eval_episodes"] == 20
+    assert "solved: mean return" in proc.stdout
+
+
+def test_hand_started_learner_and_workers_behave_like_launch(tmp_path):
+    run_dir = tmp_path / "run"
+    addr = f"tcp://127.0.0.1:{free_port()}"
+    py = [sys.executable, "-m", "a3c.cli"]
+    learner = subprocess.Popen([*py, "learner", "--bind", addr, "--run-dir", str(run_dir),
+                                "--seed", "4", "--target-return", "195", *BUDGET],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               cwd=ROOT)
+    workers = subprocess.Popen([*py, "worker", "--connect", addr, "--workers", "2"],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               cwd=ROOT)
+    try:
+        out, _ = learner.communicate(timeout=180)
+        w_out, _ = workers.communicate(timeout=30)
+    finally:
+        for p in (learner, workers):
+            if p.poll() is None:
+                p.kill()
+    assert learner.returncode == 0, out
+    assert workers.returncode == 0, w_out  # both exited because the learner said stop
+    assert w_out.count("learner says stop (target)") == 2, w_out
+    s = summary(run_dir)
+    assert s["solved"] and s["return_window"] >= 195
+    assert (run_dir / "metrics.csv").is_file()
+    assert (run_dir / "checkpoints" / "index.json").is_file()
+
+
+def test_lstm_core_learns_cartpole(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = cli("launch", "--workers", "2", "--plain", "--seed", "5", "--lstm", "--run-dir",
+               str(run_dir), "--bind", f"tcp://127.0.0.1:{free_port()}", "--target-return",
+               "195", *BUDGET, timeout=180)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    s = summary(run_dir)
+    assert s["solved"] and s["return_window"] >= 195
+
+
+def test_launch_restarts_a_killed_worker_and_still_solves(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "a3c.cli", "launch", "--workers", "2", "--plain", "--seed", "6",
+         "--run-dir", str(run_dir), "--bind", f"tcp://127.0.0.1:{free_port()}",
+         # a slow learning rate keeps the run going well past the restart (about 3 s)
+         "--target-return", "475", "--lr", "1e-3", "--total-steps", "4000000",
+         "--time-limit", "150"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        victim = None
+        deadline = time.monotonic() + 60
+        while victim is None and time.monotonic() < deadline:
+            try:
+                status = json.loads((run_dir / "status.json").read_text())
+            except (OSError, ValueError):
+                status = {}
+            if len(status.get("workers", [])) == 2 and status.get("env_steps", 0) > 0:
+                victim = int(status["workers"][0]["name"].split("-")[-2])
+            time.sleep(0.05)
+        assert victim is not None, "workers never joined"
+        os.kill(victim, signal.SIGKILL)
+        out, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out + err
+    assert "exited with -9; restarting" in err
+    s = summary(run_dir)
+    assert s["solved"], s
+    logs = (run_dir / "logs" / "learner.log").read_text()
+    assert logs.count("joined") >= 3  # two workers, then the restarted one

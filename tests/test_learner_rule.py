@@ -1,0 +1,101 @@
+"""The A3C update rule: a known gradient gives the expected parameters; staleness is bounded."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from a3c.config import TrainConfig
+from a3c.models import build_model
+from learner.a3c import A3CRule, clip_grad_norm
+from learner.optim import Adam, SharedRMSProp
+
+OBS = gym.spaces.Box(-1, 1, (4,), np.float32)
+ACT = gym.spaces.Discrete(2)
+
+
+def make_rule(**cfg) -> A3CRule:
+    torch.manual_seed(0)
+    c = TrainConfig(hidden=[8], **cfg)
+    return A3CRule(build_model(OBS, ACT, hidden=[8], lstm=False, lstm_size=1), c)
+
+
+def test_rmsprop_step_matches_the_paper_formula():
+    rule = make_rule(optimizer="rmsprop", lr=0.01, rms_alpha=0.9, rms_eps=0.1,
+                     lr_anneal=False, max_grad_norm=0)
+    rng = np.random.default_rng(0)
+    theta = rule.params().astype(np.float64).copy()
+    g_avg = np.zeros_like(theta)
+    for step in range(3):
+        grad = rng.normal(size=rule.numel).astype(np.float32)
+        result = rule.apply(grad, rule.version, progress=0.0)
+        assert result.applied and rule.version == step + 1
+        g_avg = 0.9 * g_avg + 0.1 * grad.astype(np.float64) ** 2
+        theta = theta - 0.01 * grad / np.sqrt(g_avg + 0.1)
+        np.testing.assert_allclose(rule.params(), theta, rtol=1e-5, atol=1e-6)
+    # the model's own parameters moved with the flat buffer
+    flat_model = torch.cat([p.detach().reshape(-1) for p in rule.model.parameters()]).numpy()
+    np.testing.assert_array_equal(flat_model, rule.params())
+
+
+def test_adam_matches_torch_adam():
+    rng = np.random.default_rng(1)
+    x = torch.tensor(rng.normal(size=50), dtype=torch.float32)
+    ref = x.clone().requires_grad_(True)
+    torch_adam = torch.optim.Adam([ref], lr=0.003, eps=1e-5)
+    ours = Adam(50, eps=1e-5)
+    for _ in range(5):
+        g = torch.tensor(rng.normal(size=50), dtype=torch.float32)
+        ref.grad = g.clone()
+        torch_adam.step()
+        ours.step(x, g, 0.003)
+    torch.testing.assert_close(x, ref.detach(), rtol=1e-5, atol=1e-7)
+
+
+def test_lr_anneals_linearly_to_zero():
+    rule = make_rule(lr=0.5, lr_anneal=True, max_grad_norm=0)
+    assert rule.learning_rate(0.0) == 0.5
+    assert rule.learning_rate(0.5) == pytest.approx(0.25)
+    assert rule.learning_rate(1.5) == 0.0
+    before = rule.params().copy()
+    assert rule.apply(np.ones(rule.numel, np.float32), 0, progress=1.0).applied
+    np.testing.assert_array_equal(rule.params(), before)  # lr 0: no move, but a new version
+    assert rule.version == 1
+
+
+def test_stale_and_future_gradients_are_dropped_without_touching_the_model():
+    rule = make_rule(max_staleness=2)
+    grad = np.ones(rule.numel, np.float32)
+    for _ in range(3):
+        assert rule.apply(grad, rule.version, 0.0).applied
+    before = rule.params().copy()
+    stale = rule.apply(grad, 0, 0.0)  # 3 versions old
+    assert not stale.applied and stale.reason == "stale" and stale.staleness == 3
+    future = rule.apply(grad, rule.version + 1, 0.0)
+    assert not future.applied and future.reason == "future"
+    np.testing.assert_array_equal(rule.params(), before)
+    assert rule.apply(grad, rule.version - 2, 0.0).applied  # at the bound: accepted
+
+
+def test_clip_grad_norm_scales_to_the_bound():
+    g = torch.full((4,), 3.0)  # norm 6
+    assert clip_grad_norm(g, 1.5) == pytest.approx(6.0)
+    assert float(torch.linalg.vector_norm(g)) == pytest.approx(1.5, rel=1e-5)
+    h = torch.full((4,), 0.1)
+    clip_grad_norm(h, 1.5)
+    torch.testing.assert_close(h, torch.full((4,), 0.1))
+
+
+def test_state_round_trip_restores_optimizer_statistics():
+    a = make_rule(optimizer="rmsprop")
+    for _ in range(2):
+        a.apply(np.full(a.numel, 0.5, np.float32), a.version, 0.0)
+    b = make_rule(optimizer="rmsprop")
+    b.load_state_dict(a.state_dict())
+    g = np.random.default_rng(2).normal(size=a.numel).astype(np.float32)
+    a.apply(g, a.version, 0.1)
+    b.apply(g, b.version, 0.1)
+    np.testing.assert_array_equal(a.params(), b.params())
+    assert isinstance(b.optimizer, SharedRMSProp) and b.version == a.version == 3

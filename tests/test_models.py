@@ -1,0 +1,157 @@
+"""Models, flat parameter buffers, and the rollout's episode-boundary handling."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium.vector import AutoresetMode
+
+from a3c.config import TrainConfig
+from a3c.models import build_model
+from a3c.params import FlatParams, model_signature
+from a3c.stepper import Stepper
+from tests.conftest import CountEnv
+from workers.a3c import A3CGradients
+from workers.rollout import RolloutCollector
+
+BOX = gym.spaces.Box(-1, 1, (5,), np.float32)
+ACT = gym.spaces.Discrete(3)
+
+
+@pytest.mark.parametrize("lstm", [False, True])
+def test_unroll_equals_step_loop_with_random_episode_ends(lstm):
+    torch.manual_seed(0)
+    model = build_model(BOX, ACT, hidden=[16], lstm=lstm, lstm_size=8)
+    t_len, n = 7, 4
+    obs = torch.randn(t_len, n, 5)
+    keep = (torch.rand(t_len, n) > 0.3).float()
+    state = model.initial_state(n)
+    if state is not None:
+        state = (torch.randn(n, 8), torch.randn(n, 8))
+    state0 = state
+    logits_loop, values_loop = [], []
+    with torch.no_grad():
+        for t in range(t_len):
+            lg, v, state = model.step(obs[t], state)
+            logits_loop.append(lg)
+            values_loop.append(v)
+            if state is not None:
+                state = (state[0] * keep[t, :, None], state[1] * keep[t, :, None])
+        logits, values = model.unroll(obs, state0, keep)
+    torch.testing.assert_close(logits, torch.stack(logits_loop))
+    torch.testing.assert_close(values, torch.stack(values_loop))
+
+
+def test_flat_params_keep_views_through_backward_and_match_plain_grads():
+    torch.manual_seed(1)
+    model = build_model(BOX, ACT, hidden=[8, 8], lstm=True, lstm_size=4)
+    twin = build_model(BOX, ACT, hidden=[8, 8], lstm=True, lstm_size=4)
+    twin.load_state_dict(model.state_dict())
+    flat = FlatParams(model)
+    obs = torch.randn(3, 2, 5)
+    keep = torch.ones(3, 2)
+    for m in (model, twin):
+        lg, v = m.unroll(obs, m.initial_state(2), keep)
+        (lg.sum() + v.pow(2).sum()).backward()
+    assert flat.views_intact()
+    want = torch.cat([p.grad.reshape(-1) for p in twin.parameters()])
+    torch.testing.assert_close(flat.grad, want)
+    flat.zero_grad()
+    assert flat.views_intact() and float(flat.grad.abs().sum()) == 0.0
+    # loading a flat vector moves every parameter
+    new = np.random.default_rng(0).normal(size=flat.numel).astype(np.float32)
+    flat.load(new)
+    np.testing.assert_array_equal(
+        torch.cat([p.detach().reshape(-1) for p in model.parameters()]).numpy(), new)
+
+
+def test_signature_names_the_architecture():
+    a = build_model(BOX, ACT, hidden=[8], lstm=False, lstm_size=4)
+    b = build_model(BOX, ACT, hidden=[8], lstm=False, lstm_size=4)
+    c = build_model(BOX, ACT, hidden=[9], lstm=False, lstm_size=4)
+    assert model_signature(a) == model_signature(b) != model_signature(c)
+
+
+def count_venv():
+    """env 0 terminates every 3 steps; env 1 is cut by a time limit every 4 steps."""
+    return gym.vector.SyncVectorEnv(
+        [lambda: CountEnv(3), lambda: gym.wrappers.TimeLimit(CountEnv(100), 4)],
+        autoreset_mode=AutoresetMode.NEXT_STEP)
+
+
+def test_lstm_state_kept_through_reset_step_then_zeroed():
+    torch.manual_seed(2)
+    model = build_model(count_venv().single_observation_space, ACT, hidden=[8], lstm=True,
+                        lstm_size=6)
+    stepper = Stepper(count_venv(), model, seed=0)
+    states = []
+    valids = []
+    for _ in range(10):
+        logits, _, next_state = stepper.policy()
+        tr = stepper.advance(np.zeros(2, dtype=np.int64), next_state)
+        states.append(stepper.state[0].clone())
+        valids.append(tr.valid.copy())
+    valids = np.array(valids)
+    # env 0 ends at steps 2, 6 (0-based); the steps after are reset steps
+    assert valids[:, 0].tolist() == [1, 1, 1, 0, 1, 1, 1, 0, 1, 1]
+    assert valids[:, 1].tolist() == [1, 1, 1, 1, 0, 1, 1, 1, 1, 0]
+    for t, st in enumerate(states):
+        for e in range(2):
+            zero = bool(torch.all(st[e] == 0))
+            assert zero == (not valids[t, e]), (t, e)  # zero exactly after a reset step
+    finished = stepper.take_finished()
+    assert sorted(finished) == [(3.0, 3), (3.0, 3), (4.0, 4), (4.0, 4)]
+
+
+def test_rollout_bootstraps_from_final_observation_and_masks_reset_steps():
+    torch.manual_seed(3)
+    venv = count_venv()
+    model = build_model(venv.single_observation_space, ACT, hidden=[8], lstm=True, lstm_size=6)
+    stepper = Stepper(venv, model, seed=0)
+    ro = RolloutCollector(stepper, 6).collect()
+    # env 1 is truncated at step 3: the stored obs of step 4 is its final observation (4.5),
+    # and next_values[3] is the value computed for it, carrying the episode's LSTM state.
+    assert ro.dones[3, 1] == 1 and ro.terminated[3, 1] == 0
+    assert ro.obs[4, 1, 0] == 4.5 and ro.mask[4, 1] == 0
+    assert ro.next_values[3, 1] == ro.values[4, 1]
+    assert ro.terminated[2, 0] == 1 and ro.mask[3, 0] == 0
+    assert ro.steps == int(ro.mask.sum()) == 12 - 2
+    # the unrolled learning pass reproduces the acting values exactly
+    logits, values = model.unroll(torch.from_numpy(ro.obs), ro.state0, torch.from_numpy(ro.mask))
+    np.testing.assert_allclose(values.detach().numpy(), ro.values, rtol=1e-5, atol=1e-6)
+
+
+def test_a3c_gradient_is_the_gradient_of_the_loss():
+    torch.manual_seed(4)
+    venv = count_venv()
+    cfg = TrainConfig(hidden=[8], t_max=5)
+    model = build_model(venv.single_observation_space, ACT, hidden=[8], lstm=False, lstm_size=1)
+    flat = FlatParams(model)
+    ro = RolloutCollector(Stepper(venv, model, seed=0), 5).collect()
+    tensors, stats = A3CGradients(model, flat, cfg).build(ro)
+    assert set(stats) == {"policy_loss", "value_loss", "entropy"}
+    grad = tensors["grad"].copy()
+    assert np.isfinite(grad).all() and np.abs(grad).sum() > 0
+    # a finite-difference check along a random direction
+    direction = np.random.default_rng(0).normal(size=flat.numel).astype(np.float64)
+    direction /= np.linalg.norm(direction)
+    base = flat.numpy().astype(np.float64).copy()
+
+    def loss_at(x):
+        flat.load(x.astype(np.float32))
+        from a3c.losses import actor_critic_loss, gae
+
+        adv = gae(ro.rewards, ro.values, ro.next_values, ro.terminated, ro.dones, 0.99, 1.0)
+        lg, v = model.unroll(torch.from_numpy(ro.obs), None, torch.from_numpy(ro.mask))
+        loss, _ = actor_critic_loss(lg.reshape(-1, 3), v.reshape(-1),
+                                    torch.from_numpy(ro.actions).reshape(-1),
+                                    torch.from_numpy(adv).reshape(-1),
+                                    torch.from_numpy(adv + ro.values).reshape(-1),
+                                    torch.from_numpy(ro.mask).reshape(-1), 0.5, 0.01)
+        return loss.item()
+
+    eps = 1e-2
+    fd = (loss_at(base + eps * direction) - loss_at(base - eps * direction)) / (2 * eps)
+    assert fd == pytest.approx(float(grad @ direction), rel=2e-2, abs=1e-4)

@@ -1,0 +1,177 @@
+"""The learner's socket loop over a real loopback socket, driven by a hand-made worker."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+import zmq
+
+from a3c import protocol as P
+from a3c.config import TrainConfig
+from a3c.models import build_model, spaces_description
+from a3c.params import model_signature
+from a3c.protocol import Message, decode, encode
+from a3c.runs import RunDir
+from a3c.transport import bind_router
+from envs import env_info
+from learner.a3c import A3CRule
+from learner.server import LearnerServer
+from workers.worker import Session
+
+
+@pytest.fixture
+def server(tmp_path, port):
+    torch.manual_seed(0)
+    cfg = TrainConfig(env="CartPole-v1", hidden=[16], envs_per_worker=2, t_max=4,
+                      total_steps=10**9, target_return=None, heartbeat_timeout=30.0)
+    info = env_info(cfg.env)
+    model = build_model(info.observation_space, info.action_space, hidden=cfg.hidden,
+                        lstm=False, lstm_size=1)
+    sig = model_signature(model, {"algo": "a3c", **spaces_description(info.observation_space,
+                                                                        info.action_space)})
+    rule = A3CRule(model, cfg)
+    run = RunDir(tmp_path / "run")
+    run.create({})
+    ctx = zmq.Context()
+    sock, endpoint = bind_router(ctx, f"tcp://127.0.0.1:{port}", max_bytes=1 << 20)
+    srv = LearnerServer(cfg=cfg, sock=sock, rule=rule, run=run, metrics=None, run_id="run-1",
+                        signature=sig, target=None, endpoint=endpoint, max_bytes=1 << 20,
+                        log=lambda text: None)
+    thread = threading.Thread(target=srv.serve, daemon=True)
+    thread.start()
+    yield srv
+    srv.request_stop("test")
+    thread.join(5)
+    sock.close(0)
+    ctx.term()
+
+
+class FakeWorker:
+    """A DEALER speaking the protocol by hand."""
+
+    def __init__(self, endpoint: str, name: str = "w-test"):
+        self.ctx = zmq.Context()
+        self.sock = self.ctx.socket(zmq.DEALER)
+        self.sock.setsockopt(zmq.IDENTITY, name.encode())
+        self.sock.setsockopt(zmq.LINGER, 0)
+        self.sock.connect(endpoint)
+        self.name = name
+        self.seq = 0
+
+    def send_frames(self, frames):
+        self.sock.send_multipart(frames)
+
+    def send(self, msg: Message) -> None:
+        self.seq += 1
+        msg.seq, msg.worker_id = self.seq, self.name
+        self.send_frames(encode(msg))
+
+    def recv(self, timeout: float = 5.0) -> Message:
+        assert self.sock.poll(int(timeout * 1000)), "no reply"
+        return decode(self.sock.recv_multipart())
+
+    def hello(self, signature: str = "") -> Message:
+        self.send(Message(P.HELLO, body={"host": "h", "pid": 1, "signature": signature}))
+        return self.recv()
+
+    def close(self):
+        self.sock.close(0)
+        self.ctx.term()
+
+
+@pytest.fixture
+def worker(server):
+    w = FakeWorker(server.endpoint)
+    yield w
+    w.close()
+
+
+def test_welcome_carries_config_and_parameters_and_sync_makes_them_equal(server, worker):
+    welcome = worker.hello()
+    assert welcome.kind == P.WELCOME and welcome.run_id == "run-1" and welcome.version == 0
+    assert welcome.body["config"]["env"] == "CartPole-v1"
+    session = Session(welcome)
+    try:
+        np.testing.assert_array_equal(session.flat.numpy(), server.rule.params())
+        # one real gradient: the learner steps, replies with new parameters, the worker syncs
+        ro = session.collector.collect()
+        tensors, losses = session.builder.build(ro)
+        before = server.rule.params().copy()
+        worker.send(Message(P.GRADIENTS, run_id="run-1", version=0, tensors=tensors,
+                            body=P.Stats(steps=ro.steps, losses=losses).to_body()))
+        reply = worker.recv()
+        assert reply.kind == P.PARAMS and reply.version == 1 and reply.seq == worker.seq
+        assert not np.array_equal(server.rule.params(), before)
+        session.load(reply)
+        np.testing.assert_array_equal(session.flat.numpy(), server.rule.params())
+        assert server.counters.env_steps == ro.steps and server.counters.updates == 1
+    finally:
+        session.close()
+
+
+def grad_msg(**kw) -> Message:
+    defaults = dict(kind=P.GRADIENTS, run_id="run-1", version=0,
+                    tensors={"grad": np.zeros(4, np.float32)})
+    return Message(**{**defaults, **kw})
+
+
+def test_bad_messages_get_error_replies_counters_and_never_touch_the_model(server, worker):
+    n = server.rule.numel
+    worker.send(grad_msg(tensors={"grad": np.zeros(n, np.float32)}))
+    assert worker.recv().body["reason"] == "unknown_worker"  # no hello yet
+    worker.hello()
+    params, version = server.rule.params().copy(), server.rule.version
+    bad = [
+        (grad_msg(run_id="other", tensors={"grad": np.zeros(n, np.float32)}), "run_id"),
+        (grad_msg(tensors={"grad": np.zeros(n + 1, np.float32)}), "shape"),
+        (grad_msg(tensors={"grad": np.zeros(n, np.float16)}), "dtype"),
+        (grad_msg(tensors={"grad": np.full(n, np.nan, np.float32)}), "nonfinite"),
+        (grad_msg(tensors={"grad": np.zeros(n, np.float32), "x": np.zeros(1)}), "shape"),
+        (grad_msg(tensors={"grad": np.zeros(n, np.float32)}, body={"steps": -5}), "body"),
+        (grad_msg(kind=P.PARAMS, tensors={}), "unexpected"),
+        (Message(P.STATS, run_id="run-1", body={"episodes": [[1.0]]}), "body"),
+    ]
+    for msg, want in bad:
+        worker.send(msg)
+        reply = worker.recv()
+        assert reply.kind == P.ERROR and reply.body["reason"] == want, (want, reply.body)
+    worker.send_frames([b"\x00random bytes"])
+    assert worker.recv().body["reason"] == "msgpack"
+    worker.send_frames([msgpack_header_with_version(99)])
+    assert worker.recv().body["reason"] == "version"
+    np.testing.assert_array_equal(server.rule.params(), params)
+    assert server.rule.version == version
+    counts = dict(server.rejected)
+    assert counts == {"unknown_worker": 1, "run_id": 1, "shape": 2, "dtype": 1, "nonfinite": 1,
+                      "body": 2, "unexpected": 1, "msgpack": 1, "version": 1}
+
+
+def msgpack_header_with_version(v: int) -> bytes:
+    import msgpack
+
+    return msgpack.packb({"p": v, "k": "hello", "r": "", "w": "", "s": 0, "v": 0, "b": {},
+                          "t": []})
+
+
+def test_wrong_model_signature_is_refused(server, worker):
+    reply = worker.hello(signature="0000000000000000")
+    assert reply.kind == P.ERROR and reply.body["reason"] == "signature"
+    assert server.workers == {}
+
+
+def test_episodes_drive_the_stop_rule(server, worker):
+    worker.hello()
+    server.target = 10.0
+    server.cfg.target_window = 3
+    worker.send(Message(P.STATS, run_id="run-1", body={"episodes": [[12.0, 5], [9.0, 5]]}))
+    time.sleep(0.3)
+    assert server.stop_reason is None  # only 2 of 3 episodes
+    worker.send(Message(P.STATS, run_id="run-1", body={"steps": 10, "episodes": [[11.0, 5]]}))
+    deadline = time.time() + 5
+    while server.stop_reason is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert server.stop_reason == "target" and server.counters.episodes == 3

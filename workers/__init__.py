@@ -1,0 +1,1 @@
+"""The worker process: socket loop, rollouts and payload builders."""

@@ -1,0 +1,38 @@
+"""A3C's worker half: the flat gradient of the n-step actor-critic loss over one rollout."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from a3c.config import TrainConfig
+from a3c.losses import actor_critic_loss, gae
+from a3c.models import ActorCritic
+from a3c.params import FlatParams
+from workers.rollout import Rollout
+
+
+class A3CGradients:
+    """Builds the gradients payload (also A2C's: the same loss, a different learner rule)."""
+
+    def __init__(self, model: ActorCritic, flat: FlatParams, cfg: TrainConfig):
+        self.model = model
+        self.flat = flat
+        self.cfg = cfg
+
+    def build(self, ro: Rollout) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+        """Tensors to send ({"grad": flat gradient}) and the loss terms for the stats."""
+        cfg = self.cfg
+        adv = gae(ro.rewards, ro.values, ro.next_values, ro.terminated, ro.dones,
+                  cfg.gamma, cfg.gae_lambda)
+        returns = adv + ro.values
+        mask = torch.from_numpy(ro.mask)
+        logits, values = self.model.unroll(torch.from_numpy(ro.obs), ro.state0, mask)
+        loss, stats = actor_critic_loss(
+            logits.reshape(-1, logits.shape[-1]), values.reshape(-1),
+            torch.from_numpy(ro.actions).reshape(-1), torch.from_numpy(adv).reshape(-1),
+            torch.from_numpy(returns).reshape(-1), mask.reshape(-1),
+            cfg.value_coef, cfg.entropy_coef)
+        self.flat.zero_grad()
+        loss.backward()
+        return {"grad": self.flat.grad_numpy()}, stats

@@ -1,0 +1,67 @@
+"""Collecting fixed-length rollouts over a vector env (see ``a3c.stepper`` for the rules)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from a3c.models import State
+from a3c.stepper import Stepper, sample_actions
+
+
+@dataclass
+class Rollout:
+    """T steps of N envs; see ``a3c.losses`` for what each array means."""
+
+    obs: np.ndarray  # [T, N, *obs_shape]
+    actions: np.ndarray  # [T, N] int64
+    rewards: np.ndarray  # [T, N] float32
+    values: np.ndarray  # [T, N] float32
+    next_values: np.ndarray  # [T, N] float32
+    terminated: np.ndarray  # [T, N] float32
+    dones: np.ndarray  # [T, N] float32
+    mask: np.ndarray  # [T, N] float32: 1 for real transitions, 0 for reset steps
+    state0: State  # LSTM state input to step 0 (detached)
+    steps: int  # real transitions in this rollout
+
+
+class RolloutCollector:
+    """Fills preallocated buffers from a Stepper, ``t_max`` steps at a time."""
+
+    def __init__(self, stepper: Stepper, t_max: int):
+        self.stepper = stepper
+        self.t_max = t_max
+        n = stepper.n
+        obs = np.asarray(stepper.obs)
+        self.obs = np.zeros((t_max, *obs.shape), dtype=obs.dtype)
+        self.actions = np.zeros((t_max, n), dtype=np.int64)
+        shape = (t_max, n)
+        self.rewards, self.values, self.next_values, self.terminated, self.dones, self.mask = (
+            np.zeros(shape, dtype=np.float32) for _ in range(6))
+
+    def collect(self, tick: Callable[[], None] | None = None) -> Rollout:
+        """One rollout; ``tick`` runs after every step (heartbeats during long rollouts)."""
+        s = self.stepper
+        state0 = None if s.state is None else (s.state[0].clone(), s.state[1].clone())
+        for t in range(self.t_max):
+            logits, value, next_state = s.policy()
+            actions = sample_actions(logits)
+            self.obs[t] = s.obs
+            self.actions[t] = actions
+            self.values[t] = value.numpy()
+            tr = s.advance(actions, next_state)
+            self.rewards[t] = tr.reward
+            self.terminated[t] = tr.terminated
+            self.dones[t] = tr.done
+            self.mask[t] = tr.valid
+            if tick is not None:
+                tick()
+        _, last_value, _ = s.policy()
+        # Inside an episode the next value is the next step's value; where an episode ended
+        # the next step is the reset step, whose value is V(final observation): the same slot.
+        self.next_values[:-1] = self.values[1:]
+        self.next_values[-1] = last_value.numpy()
+        return Rollout(self.obs, self.actions, self.rewards, self.values, self.next_values,
+                       self.terminated, self.dones, self.mask, state0, int(self.mask.sum()))

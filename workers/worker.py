@@ -1,0 +1,249 @@
+"""The worker process: handshake, then rollouts and payloads until the learner says stop.
+
+A worker owns its envs and a local model copy, nothing else. The run's config comes from the
+learner in the welcome, so ``a3c worker --connect ADDR`` is all a host needs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from typing import Any
+
+import torch
+
+from a3c.config import TrainConfig, WorkerOptions, to_argv, train_config_from_dict
+from a3c.errors import UserError
+from a3c.models import build_model, spaces_description
+from a3c.params import FlatParams, model_signature
+from a3c.protocol import (
+    ERROR,
+    GRADIENTS,
+    HEARTBEAT,
+    HELLO,
+    PARAMS,
+    STOP,
+    WELCOME,
+    Message,
+    ProtocolError,
+    Stats,
+    require,
+)
+from a3c.stepper import Stepper
+from envs import make_vec_env
+from workers.a3c import A3CGradients
+from workers.client import LearnerClient
+from workers.rollout import RolloutCollector
+
+SEED_STRIDE = 1009
+
+
+class Shutdown(Exception):
+    """Raised by the signal handler so that a blocking wait ends at once."""
+
+
+class Session:
+    """Envs, model and payload builder for one run, built from a welcome."""
+
+    def __init__(self, welcome: Message):
+        body = welcome.body
+        if not isinstance(body.get("config"), dict) or not isinstance(body.get("slot"), int):
+            raise ProtocolError("body", "welcome needs a config map and a slot")
+        self.config_body = body["config"]
+        self.cfg: TrainConfig = train_config_from_dict(body["config"])
+        self.run_id = welcome.run_id
+        self.slot = body["slot"]
+        seed = self.cfg.seed + SEED_STRIDE * (self.slot + 1)
+        torch.manual_seed(seed)
+        cfg = self.cfg
+        self.venv = make_vec_env(cfg.env, cfg.envs_per_worker, cfg.env_kwargs)
+        obs_space, act_space = self.venv.single_observation_space, self.venv.single_action_space
+        self.model = build_model(obs_space, act_space, hidden=cfg.hidden, lstm=cfg.lstm,
+                                 lstm_size=cfg.lstm_size)
+        self.flat = FlatParams(self.model)
+        self.signature = model_signature(self.model, {"algo": cfg.algo,
+                                                      **spaces_description(obs_space, act_space)})
+        if self.signature != body.get("signature"):
+            raise UserError(f"this worker builds model {self.signature} but the learner has "
+                            f"{body.get('signature')}: are both running the same version?")
+        self.stepper = Stepper(self.venv, self.model, seed)
+        self.collector = RolloutCollector(self.stepper, cfg.t_max)
+        self.builder = A3CGradients(self.model, self.flat, cfg)
+        self.version = 0
+        self.load(welcome)
+
+    def same_run(self, welcome: Message) -> bool:
+        return (welcome.run_id == self.run_id and welcome.body.get("config") == self.config_body
+                and welcome.body.get("signature") == self.signature)
+
+    def load(self, msg: Message) -> None:
+        """Take the parameters (and their version) from a welcome or params message."""
+        require(msg, {"params": (self.flat.numel,)}, {"params": "float32"})
+        self.flat.load(msg.tensors["params"])
+        self.version = msg.version
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+class Worker:
+    """The socket loop around a Session."""
+
+    def __init__(self, opts: WorkerOptions):
+        self.opts = opts
+        self.name = f"{socket.gethostname()}-{os.getpid()}-{opts.index}"
+        self.client = LearnerClient(opts.connect, self.name,
+                                    request_timeout=opts.request_timeout,
+                                    max_backoff=opts.max_backoff, max_bytes=256 << 20,
+                                    log=self.log)
+        self.session: Session | None = None
+        self.lost_since: float | None = None
+
+    def log(self, text: str) -> None:
+        print(f"worker {self.name}: {text}", file=sys.stderr, flush=True)
+
+    def run(self) -> int:
+        try:
+            while True:
+                welcome = self.handshake()
+                if welcome is None:
+                    return 0
+                if self.session is not None and self.session.same_run(welcome):
+                    self.session.load(welcome)
+                else:
+                    if self.session is not None:
+                        self.session.close()
+                    self.session = Session(welcome)
+                    self.log(f"joined run {welcome.run_id} as slot {self.session.slot} "
+                             f"({self.session.cfg.algo} on {self.session.cfg.env}, "
+                             f"{self.session.cfg.envs_per_worker} envs)")
+                self.client.run_id = welcome.run_id
+                if self.train() == "stop":
+                    return 0
+        except Shutdown:
+            return 0
+        finally:
+            if self.session is not None:
+                self.session.close()
+            self.client.close()
+
+    def handshake(self) -> Message | None:
+        """Hello until welcomed; None when told to stop or out of patience."""
+        while True:
+            sig = self.session.signature if self.session is not None else ""
+            reply = self.client.request(Message(HELLO, body={
+                "host": socket.gethostname(), "pid": os.getpid(), "index": self.opts.index,
+                "signature": sig}))
+            if reply is not None and reply.kind == WELCOME:
+                self.lost_since = None
+                return reply
+            if reply is not None and reply.kind == STOP:
+                self.log(f"learner says stop ({reply.body.get('reason', '')})")
+                return None
+            if reply is not None and reply.kind == ERROR:
+                self.log(f"learner refused hello: {reply.body.get('detail', reply.body)}")
+                if reply.body.get("reason") == "signature":
+                    raise UserError("the learner runs a different model; not retrying")
+                time.sleep(min(self.opts.max_backoff, 1.0))
+            self.check_patience()
+
+    def check_patience(self) -> None:
+        now = time.monotonic()
+        if self.lost_since is None:
+            self.lost_since = now
+        elif self.opts.give_up_after and now - self.lost_since > self.opts.give_up_after:
+            raise UserError(f"no learner at {self.opts.connect} for "
+                            f"{self.opts.give_up_after:.0f}s; giving up")
+
+    def train(self) -> str:
+        """Rollouts and gradients until stop ('stop') or a new handshake is needed ('hello')."""
+        s = self.session
+        assert s is not None
+        client = self.client
+        interval = s.cfg.heartbeat_interval
+
+        def tick() -> None:
+            if time.monotonic() - client.last_send > interval:
+                client.send(Message(HEARTBEAT, version=s.version))
+
+        wait0 = client.wait_s
+        t_last = time.monotonic()
+        pending: int | None = None
+        while True:
+            version = s.version
+            ro = s.collector.collect(tick)
+            tensors, losses = s.builder.build(ro)
+            # The previous gradient's reply has usually arrived while this rollout ran: the
+            # wire's round trip overlaps computation, at the price of one version of lag.
+            if pending is not None:
+                outcome = self.on_reply(client.wait(pending))
+                if outcome is not None:
+                    return outcome
+            now = time.monotonic()
+            stats = Stats(steps=ro.steps, episodes=s.stepper.take_finished(),
+                          sps=ro.steps / max(now - t_last, 1e-9),
+                          wait_s=client.wait_s - wait0, losses=losses)
+            t_last, wait0 = now, client.wait_s
+            # copy: the next rollout's backward pass rewrites the gradient buffer.
+            pending = client.send(Message(GRADIENTS, version=version, body=stats.to_body(),
+                                          tensors=tensors), copy=True)
+
+    def on_reply(self, reply: Message | None) -> str | None:
+        """Act on the learner's answer to a payload: None to go on, or 'stop' / 'hello'."""
+        s = self.session
+        assert s is not None
+        if reply is None:
+            self.check_patience()
+            return "hello"
+        if reply.kind == PARAMS:
+            try:
+                s.load(reply)
+            except ProtocolError as e:
+                self.log(f"bad parameters from the learner ({e}); reconnecting")
+                return "hello"
+        elif reply.kind == STOP:
+            self.log(f"learner says stop ({reply.body.get('reason', '')})")
+            return "stop"
+        elif reply.kind == ERROR:
+            self.log(f"learner rejected our message: {reply.body.get('detail', reply.body)}")
+            if reply.body.get("reason") in ("unknown_worker", "run_id"):
+                return "hello"
+        return None
+
+
+def _raise_shutdown(signum: int, frame: Any) -> None:
+    raise Shutdown
+
+
+def run_worker(opts: WorkerOptions) -> int:
+    """One worker process (or, with --workers K > 1, K of them as child processes)."""
+    if opts.workers > 1:
+        return _run_many(opts)
+    torch.set_num_threads(1)
+    signal.signal(signal.SIGTERM, _raise_shutdown)
+    signal.signal(signal.SIGINT, _raise_shutdown)
+    return Worker(opts).run()
+
+
+def _run_many(opts: WorkerOptions) -> int:
+    """Start ``opts.workers`` single workers with the same entry point; wait for all."""
+    children = []
+    for i in range(opts.workers):
+        child = dataclasses.replace(opts, workers=1, index=opts.index + i)
+        children.append(subprocess.Popen([sys.executable, "-m", "a3c.cli", "worker",
+                                           *to_argv(child)]))
+
+    def forward(signum: int, frame: Any) -> None:
+        for c in children:
+            if c.poll() is None:
+                c.send_signal(signum)
+
+    signal.signal(signal.SIGTERM, forward)
+    signal.signal(signal.SIGINT, forward)
+    codes = [c.wait() for c in children]
+    return max(codes, key=abs)
