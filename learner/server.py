@@ -73,7 +73,7 @@ class Counters:
     episodes: int = 0
     dropped_stale: int = 0
     train_wall_s: float = 0.0
-    rejected: dict[str, int] = field(default_factory=dict)
+    rejected: Counter[str] = field(default_factory=Counter)  # by reason
 
     def state_dict(self) -> dict[str, Any]:
         return {"env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
@@ -117,7 +117,7 @@ class LearnerServer:
         self.endpoint = endpoint
         self.max_bytes = max_bytes
         self.counters = counters or Counters()
-        self.rejected = Counter(self.counters.rejected)
+        self.rejected = self.counters.rejected
         self.log = log or (lambda text: print(f"learner: {text}", flush=True))
         self.workers: dict[bytes, WorkerEntry] = {}
         self.next_slot = 0
@@ -373,7 +373,6 @@ class LearnerServer:
         """The learner's live state as a JSON-able dict (status.json, the launcher's table)."""
         now = time.monotonic()
         mean = self.return_window()
-        self.counters.rejected = dict(self.rejected)
         return {
             "run_id": self.run_id, "state": self.state, "endpoint": self.endpoint,
             "pid": os.getpid(), "host": socket.gethostname(),

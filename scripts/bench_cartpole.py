@@ -16,6 +16,7 @@ stop rule off (--total-steps budget only).
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import statistics
@@ -81,8 +82,18 @@ def run_a3c(seed: int, extra: list[str], tmp: Path) -> dict:
     subprocess.run(argv, capture_output=True, text=True, check=True)
     cmd_s = time.monotonic() - t0
     s = json.loads((run_dir / "summary.json").read_text())
+    with open(run_dir / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+
+    def col(name: str) -> float:
+        vals = [float(r[name]) for r in rows if r[name]]
+        return statistics.median(vals) if vals else float("nan")
+
     return {"env_steps": s["env_steps"], "wall_s": s["wall_s"], "solved": s["solved"],
-            "cmd_s": cmd_s, "eval": s["eval_return_mean"]}
+            "cmd_s": cmd_s, "eval": s["eval_return_mean"],
+            "updates_per_s": s["updates"] / s["wall_s"],
+            "bytes_per_update": col("transport/bytes_per_update"),
+            "wait_frac": col("transport/worker_wait_frac")}
 
 
 def median(rows: list[dict], key: str) -> float:
@@ -142,6 +153,11 @@ def main() -> None:
                 ratio = median(results["a3c"], "cmd_s") / median(results[base], "cmd_s")
                 tratio = median(results["a3c"], "wall_s") / median(results[base], "wall_s")
                 print(f"ratio a3c / {base}: whole command {ratio:.2f}, training time {tratio:.2f}")
+    if "a3c" in results:
+        rows = results["a3c"]
+        print(f"a3c: updates/s {median(rows, 'updates_per_s'):.0f}, bytes per update "
+              f"{median(rows, 'bytes_per_update'):.0f}, share of worker time waiting on the wire "
+              f"{median(rows, 'wait_frac'):.3f}")
     if "throughput" in only:
         print(f"a3c throughput (2 workers, learning, no stop rule): median "
               f"{statistics.median(tput):.0f} env steps/s")
