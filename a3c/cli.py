@@ -119,8 +119,8 @@ def _eval_parser(sub: Any) -> None:
     p.add_argument("--episodes", type=int, default=20, help="episodes to play (default: 20)")
     p.add_argument("--env", default=None, help="env spec (default: the run's)")
     p.add_argument("--seed", type=int, default=12345, help="seed of the eval envs")
-    p.add_argument("--stochastic", action="store_true",
-                   help="sample actions instead of taking the most likely one")
+    p.add_argument("--greedy", action="store_true",
+                   help="take the most likely action instead of sampling from the policy")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_eval)
 
@@ -170,7 +170,7 @@ def cmd_eval(ns: argparse.Namespace) -> int:
     if ns.episodes < 1:
         raise UserError("--episodes must be >= 1")
     result = evaluate_checkpoint(ns.checkpoint, ns.episodes, seed=ns.seed, env=ns.env,
-                                 greedy=not ns.stochastic)
+                                 greedy=ns.greedy)
     if ns.json:
         print(json.dumps(result))
     else:

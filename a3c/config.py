@@ -63,6 +63,8 @@ class TrainConfig:
     target_window: int = opt(20, "episodes in the running mean compared to --target-return",
                              minimum=1)
     eval_episodes: int = opt(20, "episodes of the final evaluation (0 skips it)", minimum=0)
+    eval_greedy: bool = opt(False, "evaluate with the most likely action instead of sampling "
+                            "(sampling is the policy the stop rule judged)")
     max_staleness: int = opt(16, "drop gradients computed more than this many versions ago",
                              minimum=0)
     checkpoint_every: float = opt(60.0, "seconds between checkpoints", exclusive_minimum=0.0)

@@ -14,7 +14,7 @@ MAX_EVAL_ENVS = 32
 
 
 def evaluate(model: ActorCritic, spec: str, episodes: int, *, seed: int,
-             env_kwargs: dict[str, Any] | None = None, greedy: bool = True) -> list[float]:
+             env_kwargs: dict[str, Any] | None = None, greedy: bool = False) -> list[float]:
     """Returns of ``episodes`` episodes, each env running its fixed share of them.
 
     Giving every env a quota (rather than keeping the first episodes to finish) avoids a
@@ -42,7 +42,7 @@ def evaluate(model: ActorCritic, spec: str, episodes: int, *, seed: int,
 
 
 def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None = None,
-                        greedy: bool = True) -> dict[str, Any]:
+                        greedy: bool = False) -> dict[str, Any]:
     """Load a checkpoint (weights only) and evaluate its policy; a JSON-able report."""
     import statistics
 

@@ -65,8 +65,8 @@ def rich_table(status: dict[str, Any], processes: dict[str, str]) -> Any:
                  f"{frac * 100:5.1f}% toward the {rule} limit")
     bar = ProgressBar(total=1.0, completed=frac, width=60)
     totals = Table(box=None, show_header=True, header_style="bold")
-    for col in ("wall s", "env steps", "steps/s", "updates", "updates/s", "return (window)",
-                "target", "episodes", "staleness", "rejected"):
+    for col in ("wall s", "steps", "steps/s", "updates", "upd/s", "return", "target",
+                "episodes", "stale", "rejected"):
         totals.add_column(col, justify="right")
     totals.add_row(_fmt(status.get("wall_s")), f"{status.get('env_steps', 0):,}",
                    _fmt(status.get("sps"), 0), f"{status.get('updates', 0):,}",
@@ -75,8 +75,8 @@ def rich_table(status: dict[str, Any], processes: dict[str, str]) -> Any:
                    _fmt(status.get("staleness"), 2),
                    str(sum((status.get("rejected") or {}).values())))
     workers = Table(box=None, show_header=True, header_style="bold")
-    for col in ("worker", "process", "state", "env steps", "steps/s", "episodes",
-                "last return", "version lag"):
+    for col in ("worker", "process", "state", "steps", "steps/s", "episodes", "last return",
+                "lag"):
         workers.add_column(col, justify="right")
     seen = set()
     for w in status.get("workers") or []:

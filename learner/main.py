@@ -111,7 +111,8 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
             server.write_status()
             model.eval()
             returns = evaluate(model, cfg.env, cfg.eval_episodes,
-                               seed=cfg.seed + EVAL_SEED_OFFSET, env_kwargs=cfg.env_kwargs)
+                               seed=cfg.seed + EVAL_SEED_OFFSET, env_kwargs=cfg.env_kwargs,
+                               greedy=cfg.eval_greedy)
             log(f"evaluation over {len(returns)} episodes: {_mean(returns):.2f} "
                 f"+/- {_std(returns):.2f}")
         summary = {
