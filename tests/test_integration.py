@@ -110,3 +110,50 @@ def test_launch_restarts_a_killed_worker_and_still_solves(tmp_path):
     assert s["solved"], s
     logs = (run_dir / "logs" / "learner.log").read_text()
     assert logs.count("joined") >= 3  # two workers, then the restarted one
+
+
+def _wait_for_training(run_dir: Path, timeout: float = 60) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            status = json.loads((run_dir / "status.json").read_text())
+            if status.get("env_steps", 0) > 0 and len(status.get("workers", [])) == 2:
+                return status
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.05)
+    raise AssertionError("training never started")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie is gone for our purposes
+        return f.read().split()[2] != "Z"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_signal_to_launch_stops_everything_with_a_final_checkpoint(tmp_path, signum):
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "a3c.cli", "launch", "--workers", "2", "--plain", "--run-dir",
+         str(run_dir), "--bind", f"tcp://127.0.0.1:{free_port()}", "--target-return", "none",
+         "--total-steps", "100000000", "--checkpoint-every", "1000"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        status = _wait_for_training(run_dir)
+        pids = [status["pid"]] + [int(w["name"].split("-")[-2]) for w in status["workers"]]
+        time.sleep(0.5)
+        proc.send_signal(signum)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, out + err
+    s = summary(run_dir)
+    assert s["stop_reason"] == "interrupted" and not s["solved"] and s["env_steps"] > 0
+    assert Path(s["checkpoint"]).is_file()  # the final one (the periodic interval is 1000 s)
+    assert not [p for p in pids if _alive(p)], "processes left behind"
+    assert "Traceback" not in err
