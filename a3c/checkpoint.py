@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import io
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +61,16 @@ def _load_file(path: Path, sha256: str | None) -> dict[str, Any]:
     return obj
 
 
-def load_checkpoint(path: str | Path, log: Any = None) -> tuple[dict[str, Any], Path]:
+@dataclass
+class Loaded:
+    """A loaded checkpoint, its file, and the newer files skipped as damaged."""
+
+    payload: dict[str, Any]
+    path: Path
+    damaged: list[Path]
+
+
+def load_checkpoint(path: str | Path, log: Any = None) -> Loaded:
     """The checkpoint at ``path``: a .pt file, a checkpoints folder, or a run folder.
 
     For a folder, the newest good checkpoint in its index; damaged ones are reported and
@@ -74,20 +84,33 @@ def load_checkpoint(path: str | Path, log: Any = None) -> tuple[dict[str, Any], 
         entries = _entries(p)
         if not entries:
             raise UserError(f"no checkpoint index in {p}")
+        damaged: list[Path] = []
         for e in reversed(entries):
             f = p / e["file"]
             try:
-                return _load_file(f, e["sha256"]), f
+                return Loaded(_load_file(f, e["sha256"]), f, damaged)
             except Exception as err:  # torch.load raises many types on damaged files
                 say(f"checkpoint {f} is unusable ({err}); trying the previous one")
+                damaged.append(f)
         raise UserError(f"no usable checkpoint in {p}")
     if not p.is_file():
         raise UserError(f"checkpoint {p} does not exist")
     known = {e["file"]: e["sha256"] for e in _entries(p.parent)}
     try:
-        return _load_file(p, known.get(p.name)), p
+        return Loaded(_load_file(p, known.get(p.name)), p, [])
     except Exception as err:
         raise UserError(f"checkpoint {p} cannot be loaded: {err}") from None
+
+
+def set_aside(damaged: list[Path]) -> None:
+    """Drop damaged checkpoints from their index and rename them ``*.damaged`` (kept for a
+    post-mortem, never loaded again)."""
+    for f in damaged:
+        folder = f.parent
+        entries = [e for e in _entries(folder) if e["file"] != f.name]
+        write_json(folder / INDEX, {"checkpoints": entries})
+        if f.exists():
+            f.rename(f.with_name(f.name + ".damaged"))
 
 
 def latest_checkpoint(folder: Path) -> Path | None:

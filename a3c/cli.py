@@ -14,6 +14,7 @@ import importlib
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from a3c.config import (
@@ -53,15 +54,42 @@ def add_fields(parser: argparse.ArgumentParser, cls: type, title: str,
                            help=f"{help_text} (default: {shown})")
 
 
-def gather(ns: argparse.Namespace, cls: type, file_values: dict[str, Any]) -> Any:
-    """A validated ``cls`` from the preset, the YAML values and the flags given."""
+def gather(ns: argparse.Namespace, cls: type, file_values: dict[str, Any],
+           base: dict[str, Any] | None = None) -> Any:
+    """A validated ``cls`` from ``base`` (a preset or a resumed run's config), the YAML
+    values and the flags given, later ones winning."""
     names = {f.name for f in dataclasses.fields(cls)}
     given = {**file_values, **vars(ns)}
-    values: dict[str, Any] = {}
-    if cls is TrainConfig and getattr(ns, "preset", True):
-        values.update(preset_for(str(given.get("env", TrainConfig.env))))
+    values = {k: v for k, v in (base or {}).items() if k in names}
     values.update({k: v for k, v in given.items() if k in names})
     return build(cls, values)
+
+
+def base_values(ns: argparse.Namespace, file_values: dict[str, Any]) -> dict[str, Any]:
+    """What the given settings sit on: a resumed run's own config.yaml, else the env's preset.
+
+    Resuming, the run folder is the one resumed, whatever its config.yaml says."""
+    given = {**file_values, **vars(ns)}
+    if given.get("resume"):
+        folder = str(given["resume"])
+        saved = read_run_config(folder)
+        return {**saved, "run_dir": folder, "resume": folder}
+    if getattr(ns, "preset", True):
+        return preset_for(str(given.get("env", TrainConfig.env)))
+    return {}
+
+
+def read_run_config(folder: str) -> dict[str, Any]:
+    """A run folder's config.yaml as a dict."""
+    import yaml
+
+    path = Path(folder) / "config.yaml"
+    if not path.is_file():
+        raise UserError(f"--resume {folder}: not a run folder (no config.yaml)")
+    data = yaml.safe_load(path.read_text())
+    if not isinstance(data, dict):
+        raise UserError(f"{path} is not a mapping of settings")
+    return data
 
 
 def file_values(ns: argparse.Namespace, *classes: type) -> dict[str, Any]:
@@ -125,6 +153,32 @@ def _eval_parser(sub: Any) -> None:
     p.set_defaults(func=cmd_eval)
 
 
+def _keys_parser(sub: Any) -> None:
+    p = sub.add_parser("keys", help="make CURVE keys for an authenticated, encrypted run",
+                       description="Manage CURVE keys (see a3c/keys.py for the layout).")
+    keys_sub = p.add_subparsers(dest="keys_command", required=True)
+    gen = keys_sub.add_parser("generate", help="make the learner's pair and worker pairs",
+                              description="Make DIR/learner.key[_secret], "
+                                          "DIR/workers/worker-<i>.key[_secret] and the "
+                                          "learner's allowlist DIR/allowed/. Existing keys are "
+                                          "kept.")
+    gen.add_argument("dir", metavar="DIR", help="keys folder")
+    gen.add_argument("--workers", type=int, default=8, help="worker key pairs (default: 8)")
+    gen.set_defaults(func=cmd_keys)
+
+
+def cmd_keys(ns: argparse.Namespace) -> int:
+    from a3c.keys import generate
+
+    if ns.workers < 1:
+        raise UserError("--workers must be >= 1")
+    made = generate(ns.dir, ns.workers)
+    print(f"{len(made)} key pairs made in {ns.dir}: give workers {ns.dir}/learner.key and "
+          f"their own workers/worker-<i>.key_secret; the learner uses {ns.dir}/learner.key_secret"
+          f" and admits the public keys in {ns.dir}/allowed/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="a3c", description="Distributed asynchronous "
                                      "actor-learner training over ZeroMQ.")
@@ -132,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     _learner_parser(sub)
     _worker_parser(sub)
     _eval_parser(sub)
+    _keys_parser(sub)
     launch = sub.add_parser("launch", help="start a learner and N workers and watch them",
                             description=LAUNCH_DESCRIPTION)
     _launch_fields(launch)
@@ -146,8 +201,9 @@ LAUNCH_DESCRIPTION = ("Start one learner and --workers worker processes on this 
 
 def cmd_learner(ns: argparse.Namespace) -> int:
     values = file_values(ns, TrainConfig, LearnerOptions, LaunchOptions)
-    cfg = gather(ns, TrainConfig, values)
-    lopts = gather(ns, LearnerOptions, values)
+    base = base_values(ns, values)
+    cfg = gather(ns, TrainConfig, values, base)
+    lopts = gather(ns, LearnerOptions, values, base)
     return importlib.import_module("learner.main").run_learner(cfg, lopts)
 
 
@@ -160,8 +216,9 @@ def cmd_launch(ns: argparse.Namespace) -> int:
     from a3c.launcher import launch
 
     values = file_values(ns, TrainConfig, LearnerOptions, LaunchOptions)
-    return launch(gather(ns, TrainConfig, values), gather(ns, LearnerOptions, values),
-                  gather(ns, LaunchOptions, values))
+    base = base_values(ns, values)
+    return launch(gather(ns, TrainConfig, values, base), gather(ns, LearnerOptions, values, base),
+                  gather(ns, LaunchOptions, values, base))
 
 
 def cmd_eval(ns: argparse.Namespace) -> int:

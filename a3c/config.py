@@ -68,6 +68,8 @@ class TrainConfig:
     max_staleness: int = opt(16, "drop gradients computed more than this many versions ago",
                              minimum=0)
     checkpoint_every: float = opt(60.0, "seconds between checkpoints", exclusive_minimum=0.0)
+    checkpoint_every_updates: int = opt(0, "also checkpoint every this many updates (0: off)",
+                                        minimum=0)
     keep_checkpoints: int = opt(3, "checkpoints kept on disk", minimum=1)
     log_every: float = opt(1.0, "seconds between metrics rows", exclusive_minimum=0.0)
     heartbeat_interval: float = opt(1.0, "seconds between worker heartbeats",
@@ -109,15 +111,21 @@ class LearnerOptions:
 
     bind: str = opt("tcp://127.0.0.1:5555", "address the learner's ROUTER socket binds")
     run_dir: str = opt("", "run folder (default: runs/<env>-<algo>-<time>)")
-    max_message_mb: float = opt(256.0, "largest message accepted, in MiB", exclusive_minimum=0.0)
-    insecure: bool = opt(False, "allow binding a non-loopback address without encryption")
+    resume: str = opt("", "continue the run in this run folder from its latest good checkpoint")
+    keys: str = opt("", "CURVE keys folder (a3c keys generate): encrypt, and admit only its "
+                    "allowlisted workers")
+    insecure: bool = opt(False, "allow binding a non-loopback address without --keys")
+    max_message_mb: float = opt(64.0, "largest message accepted, in MiB", exclusive_minimum=0.0)
+    max_workers: int = opt(1024, "most workers known at once (more hellos are refused)",
+                           minimum=1)
 
     def validate(self) -> None:
         check_fields(self)
         check_address(self.bind, "--bind")
-        if not is_loopback(self.bind) and not self.insecure:
+        if not is_loopback(self.bind) and not self.insecure and not self.keys:
             raise UserError(f"--bind {self.bind} would expose the learner beyond this host "
-                            "without authentication; pass --insecure to accept that")
+                            "without authentication: pass --keys DIR (a3c keys generate DIR), "
+                            "or --insecure to accept that")
 
 
 @dataclass
@@ -133,6 +141,8 @@ class WorkerOptions:
                              exclusive_minimum=0.0)
     give_up_after: float = opt(0.0, "exit after this many seconds without a learner (0: never)",
                                minimum=0.0)
+    keys: str = opt("", "CURVE keys folder holding learner.key and workers/<key-name>.key_secret")
+    key_name: str = opt("", "this worker's key pair in --keys (default: worker-<index>)")
 
     def validate(self) -> None:
         check_fields(self)

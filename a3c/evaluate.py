@@ -55,7 +55,8 @@ def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None 
     from envs import env_info
 
     torch.set_num_threads(1)
-    ckpt, file = load_checkpoint(path)
+    loaded = load_checkpoint(path)
+    ckpt, file = loaded.payload, loaded.path
     cfg = train_config_from_dict(ckpt["config"])
     spec = env or cfg.env
     info = env_info(spec, cfg.env_kwargs)

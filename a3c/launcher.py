@@ -103,8 +103,9 @@ class Launcher:
             bind = f"{bind.rsplit(':', 1)[0]}:{free_port()}"
         self.run = RunDir(Path(lopts.run_dir) if lopts.run_dir
                           else default_run_dir(cfg.env, cfg.algo))
-        if self.run.holds_run():
-            raise UserError(f"{self.run.path} already holds a run; pass a new --run-dir")
+        if self.run.holds_run() and not lopts.resume:
+            raise UserError(f"{self.run.path} already holds a run; pass a new --run-dir "
+                            f"(or --resume {self.run.path} to continue it)")
         self.run.logs.mkdir(parents=True, exist_ok=True)
         self.lopts = dataclasses.replace(lopts, bind=bind, run_dir=str(self.run.path))
         py = [sys.executable, "-m", "a3c.cli"]
@@ -112,11 +113,12 @@ class Launcher:
                              self.run.logs / "learner.log")
         self.workers = []
         for i in range(opts.workers):
-            wopts = WorkerOptions(connect=connect_address(bind), index=i)
+            wopts = WorkerOptions(connect=connect_address(bind), index=i, keys=lopts.keys)
             self.workers.append(Child(f"worker-{i}", [*py, "worker", *to_argv(wopts)],
                                       self.run.logs / f"worker-{i}.log"))
         self.interrupts = 0
         self.gave_up = False
+        self.started = 0.0
 
     def on_signal(self, signum: int, frame: Any) -> None:
         self.interrupts += 1
@@ -132,6 +134,7 @@ class Launcher:
         """Start everything, supervise until the learner exits, clean up; the exit code."""
         signal.signal(signal.SIGINT, self.on_signal)
         signal.signal(signal.SIGTERM, self.on_signal)
+        self.started = time.time()
         self.learner.start()
         for w in self.workers:
             w.start()
@@ -240,7 +243,8 @@ class Launcher:
 
     def _report(self) -> int:
         code = self.learner.proc.returncode if self.learner.proc is not None else 1
-        summary = read_json(self.run.summary)
+        fresh = self.run.summary.exists() and self.run.summary.stat().st_mtime >= self.started
+        summary = read_json(self.run.summary) if fresh else None
         if not isinstance(summary, dict):
             print(f"launch: the learner exited with {code} before finishing the run; "
                   f"its log ({self.learner.log_path}) ends:", file=sys.stderr)

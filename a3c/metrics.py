@@ -11,6 +11,12 @@ import math
 from pathlib import Path
 from typing import Any
 
+from a3c.protocol import REASONS
+
+# Rejections are counted by reason: the protocol's reasons, a bug while handling a message
+# ("internal", never expected), and a reply that could not be routed to a departed peer.
+REJECT_COUNTERS = (*REASONS, "internal", "unroutable")
+
 COLUMNS = (
     "charts/episodic_return",  # mean return of the episodes finished in the interval
     "charts/episodic_length",
@@ -26,6 +32,7 @@ COLUMNS = (
     "transport/staleness",
     "transport/dropped_stale",
     "transport/rejected",
+    *(f"transport/rejected_{r}" for r in REJECT_COUNTERS),
     "transport/live_workers",
     "transport/bytes_in_per_s",
     "transport/bytes_out_per_s",

@@ -11,9 +11,13 @@ from typing import Any
 import zmq
 
 from a3c.errors import UserError
+from a3c.keys import ClientKeys, ServerKeys
 from a3c.protocol import Message, encode
 
-HIGH_WATER_MARK = 1000
+# Messages queued per peer (ZeroMQ's high-water marks are per connection). A worker has at most
+# a request and a heartbeat in flight, so a small bound costs nothing and caps the memory a
+# flooding peer can pin to HIGH_WATER_MARK x the message size limit.
+HIGH_WATER_MARK = 16
 
 
 def _socket(ctx: zmq.Context, kind: int, max_bytes: int) -> zmq.Socket:
@@ -26,9 +30,14 @@ def _socket(ctx: zmq.Context, kind: int, max_bytes: int) -> zmq.Socket:
     return sock
 
 
-def bind_router(ctx: zmq.Context, address: str, *, max_bytes: int) -> tuple[zmq.Socket, str]:
-    """A ROUTER bound to ``address``; returns it and the endpoint actually bound."""
+def bind_router(ctx: zmq.Context, address: str, *, max_bytes: int,
+                curve: ServerKeys | None = None) -> tuple[zmq.Socket, str]:
+    """A ROUTER bound to ``address`` (a CURVE server with ``curve``); the endpoint bound."""
     sock = _socket(ctx, zmq.ROUTER, max_bytes)
+    if curve is not None:
+        sock.curve_secretkey = curve.secret
+        sock.curve_publickey = curve.public
+        sock.curve_server = True
     # A worker that reconnects with its old identity takes over its old route.
     sock.setsockopt(zmq.ROUTER_HANDOVER, 1)
     # Sending to a peer that is gone raises instead of dropping silently, so it can be counted.
@@ -45,11 +54,15 @@ def bind_router(ctx: zmq.Context, address: str, *, max_bytes: int) -> tuple[zmq.
     return sock, endpoint.decode() if isinstance(endpoint, bytes) else str(endpoint)
 
 
-def connect_dealer(ctx: zmq.Context, address: str, identity: bytes, *,
-                   max_bytes: int) -> zmq.Socket:
+def connect_dealer(ctx: zmq.Context, address: str, identity: bytes, *, max_bytes: int,
+                   curve: ClientKeys | None = None) -> zmq.Socket:
     """A DEALER with a stable identity connected to ``address`` (connects lazily)."""
     sock = _socket(ctx, zmq.DEALER, max_bytes)
     sock.setsockopt(zmq.IDENTITY, identity)
+    if curve is not None:
+        sock.curve_secretkey = curve.secret
+        sock.curve_publickey = curve.public
+        sock.curve_serverkey = curve.server_public
     try:
         sock.connect(address)
     except zmq.ZMQError as e:

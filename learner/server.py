@@ -20,7 +20,7 @@ import numpy as np
 import zmq
 
 from a3c.config import TrainConfig
-from a3c.metrics import MetricsLogger
+from a3c.metrics import REJECT_COUNTERS, MetricsLogger
 from a3c.protocol import (
     ERROR,
     GRADIENTS,
@@ -61,6 +61,7 @@ class WorkerEntry:
     episodes: int = 0
     sps: float = 0.0
     last_return: float | None = None
+    updates: int = 0
     state: str = "joined"
 
 
@@ -79,6 +80,13 @@ class Counters:
         return {"env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
                 "dropped_stale": self.dropped_stale, "train_wall_s": self.train_wall_s,
                 "rejected": dict(self.rejected)}
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> Counters:
+        return cls(env_steps=int(state["env_steps"]), updates=int(state["updates"]),
+                   episodes=int(state["episodes"]), dropped_stale=int(state["dropped_stale"]),
+                   train_wall_s=float(state["train_wall_s"]),
+                   rejected=Counter({str(k): int(v) for k, v in state["rejected"].items()}))
 
 
 @dataclass
@@ -105,7 +113,8 @@ class LearnerServer:
     def __init__(self, *, cfg: TrainConfig, sock: zmq.Socket, rule: A3CRule, run: RunDir,
                  metrics: MetricsLogger | None, run_id: str, signature: str,
                  target: float | None, endpoint: str, max_bytes: int,
-                 counters: Counters | None = None, log: Any = None):
+                 counters: Counters | None = None, max_workers: int = 1024,
+                 log: Any = None):
         self.cfg = cfg
         self.sock = sock
         self.rule = rule
@@ -117,6 +126,7 @@ class LearnerServer:
         self.endpoint = endpoint
         self.max_bytes = max_bytes
         self.counters = counters or Counters()
+        self.max_workers = max_workers
         self.rejected = self.counters.rejected
         self.log = log or (lambda text: print(f"learner: {text}", flush=True))
         self.workers: dict[bytes, WorkerEntry] = {}
@@ -131,6 +141,7 @@ class LearnerServer:
         self.last_metrics = self.start
         self.last_status = 0.0
         self.last_checkpoint = self.start
+        self.last_checkpoint_updates = self.counters.updates
         self.checkpoint_hook: Any = None  # called every --checkpoint-every seconds
         self.on_periodic: Any = None  # called a few times a second (status lines)
         self.state = "training"
@@ -201,13 +212,32 @@ class LearnerServer:
             raise ProtocolError("unexpected", f"a learner does not accept {msg.kind!r}")
 
     def known(self, identity: bytes, msg: Message) -> WorkerEntry:
-        """The entry of a worker that said hello to this learner, in this run."""
+        """The entry of the worker sending a payload of this run.
+
+        A worker this process has not welcomed but that carries this run's id was welcomed
+        before: by this learner before it forgot the worker (missed heartbeats), or by this
+        run's learner before a restart from checkpoint. It is taken back as it is, and its
+        payload judged by the normal staleness rules.
+        """
+        if not msg.run_id:
+            raise ProtocolError("unknown_worker", "say hello first")
         if msg.run_id != self.run_id:
             raise ProtocolError("run_id", f"run {msg.run_id!r} is not this run ({self.run_id})")
         entry = self.workers.get(identity)
         if entry is None:
-            raise ProtocolError("unknown_worker", "say hello first")
+            entry = self.register(identity, host="", pid=0, verb="rejoined")
         entry.last_seen = time.monotonic()
+        return entry
+
+    def register(self, identity: bytes, *, host: str, pid: int, verb: str) -> WorkerEntry:
+        if len(self.workers) >= self.max_workers:
+            raise ProtocolError("full", f"{self.max_workers} workers already known")
+        now = time.monotonic()
+        entry = WorkerEntry(name=identity.decode(errors="replace")[:80], slot=self.next_slot,
+                            host=host[:100], pid=pid, last_seen=now, joined=now)
+        self.next_slot += 1
+        self.workers[identity] = entry
+        self.log(f"worker {entry.name} {verb} (slot {entry.slot}, {len(self.workers)} live)")
         return entry
 
     # ---- handlers -------------------------------------------------------------------------
@@ -227,16 +257,10 @@ class LearnerServer:
             self._send(identity, Message(STOP, run_id=self.run_id, seq=msg.seq,
                                          body={"reason": self.stop_reason}))
             return
-        now = time.monotonic()
         entry = self.workers.get(identity)
         if entry is None:
-            entry = WorkerEntry(name=identity.decode(errors="replace"), slot=self.next_slot,
-                                host=host[:100], pid=pid, last_seen=now, joined=now)
-            self.next_slot += 1
-            self.workers[identity] = entry
-            self.log(f"worker {entry.name} joined (slot {entry.slot}, "
-                     f"{len(self.workers)} live)")
-        entry.last_seen = now
+            entry = self.register(identity, host=host, pid=pid, verb="joined")
+        entry.last_seen = time.monotonic()
         entry.version = self.rule.version
         body = {"config": dataclasses.asdict(self.cfg), "signature": self.signature,
                 "slot": entry.slot}
@@ -253,6 +277,7 @@ class LearnerServer:
         self.interval.staleness.append(result.staleness)
         if result.applied:
             self.counters.updates += 1
+            entry.updates += 1
             self.interval.grad_norms.append(result.grad_norm)
             for k, v in stats.losses.items():
                 self.interval.losses.setdefault(k, []).append(v)
@@ -260,6 +285,10 @@ class LearnerServer:
             self.counters.dropped_stale += 1
         entry.state = "training"
         self.replies[identity] = msg.seq
+        every = self.cfg.checkpoint_every_updates
+        if every and self.checkpoint_hook is not None and self.counters.updates >= (
+                self.last_checkpoint_updates + every):
+            self.save_checkpoint()
         self.check_stop_rules()
 
     def record(self, entry: WorkerEntry, stats: Stats) -> None:
@@ -328,10 +357,14 @@ class LearnerServer:
             self.write_status()
         due = now - self.last_checkpoint >= self.cfg.checkpoint_every
         if self.checkpoint_hook is not None and due:
-            self.last_checkpoint = now
-            self.checkpoint_hook()
+            self.save_checkpoint()
         if self.on_periodic is not None:
             self.on_periodic()
+
+    def save_checkpoint(self) -> None:
+        self.last_checkpoint = time.monotonic()
+        self.last_checkpoint_updates = self.counters.updates
+        self.checkpoint_hook()
 
     def write_metrics(self, now: float) -> None:
         iv = self.interval
@@ -354,6 +387,8 @@ class LearnerServer:
             "transport/staleness": _mean(iv.staleness),
             "transport/dropped_stale": float(self.counters.dropped_stale),
             "transport/rejected": float(sum(self.rejected.values())),
+            **{f"transport/rejected_{r}": float(self.rejected[r]) for r in REJECT_COUNTERS},
+
             "transport/live_workers": float(live),
             "transport/bytes_in_per_s": iv.bytes_in / dt,
             "transport/bytes_out_per_s": iv.bytes_out / dt,
@@ -388,6 +423,7 @@ class LearnerServer:
             "rejected": dict(self.rejected), "stop_reason": self.stop_reason,
             "workers": [
                 {"name": e.name, "slot": e.slot, "state": e.state, "steps": e.steps,
+                 "updates": e.updates,
                  "sps": round(e.sps, 1), "episodes": e.episodes, "last_return": e.last_return,
                  "version_lag": self.rule.version - e.version,
                  "seen_s_ago": round(now - e.last_seen, 2)}

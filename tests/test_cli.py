@@ -41,14 +41,15 @@ def parse(*argv: str):
 def test_precedence_defaults_preset_file_flags(tmp_path):
     cfg_file = tmp_path / "c.yaml"
     cfg_file.write_text("lr: 0.002\nt-max: 9\nenv_kwargs: {}\n")
-    from a3c.cli import file_values
+    from a3c.cli import base_values, file_values
 
     ns = parse("--config", str(cfg_file), "--t-max", "11")
-    cfg = gather(ns, TrainConfig, file_values(ns, TrainConfig, LearnerOptions, LaunchOptions))
+    values = file_values(ns, TrainConfig, LearnerOptions, LaunchOptions)
+    cfg = gather(ns, TrainConfig, values, base_values(ns, values))
     assert cfg.lr == 0.002 and cfg.t_max == 11  # file over preset, flag over file
     assert cfg.envs_per_worker == 32  # from the CartPole-v1 preset
     ns = parse("--no-preset")
-    cfg = gather(ns, TrainConfig, {})
+    cfg = gather(ns, TrainConfig, {}, base_values(ns, {}))
     assert cfg.envs_per_worker == TrainConfig.envs_per_worker and cfg.lr == 7e-4
 
 
@@ -70,7 +71,7 @@ def test_to_argv_round_trips_every_field():
     (["--env-kwargs", "[1]"], "--env-kwargs expects JSON object"),
     (["--target-return", "lots"], "--target-return must be a number"),
     (["--bind", "localhost:5555"], "--bind must look like tcp://HOST:PORT"),
-    (["--bind", "tcp://0.0.0.0:5555"], "pass --insecure"),
+    (["--bind", "tcp://0.0.0.0:5555"], "pass --keys DIR"),
 ])
 def test_bad_values_are_one_message(argv, message, capsys):
     ns = parse(*argv)
@@ -124,7 +125,7 @@ def test_unreachable_learner_retries_visibly_then_gives_up():
     proc = cli("worker", "--connect", f"tcp://127.0.0.1:{port}", "--request-timeout", "0.3",
                "--max-backoff", "0.4", "--give-up-after", "1.5", timeout=30)
     assert proc.returncode == 2
-    assert proc.stderr.count("reconnecting in") >= 2
+    assert proc.stderr.count("retrying in") >= 2
     assert "giving up" in proc.stderr
     no_traceback(proc)
 

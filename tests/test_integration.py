@@ -157,3 +157,34 @@ def test_signal_to_launch_stops_everything_with_a_final_checkpoint(tmp_path, sig
     assert Path(s["checkpoint"]).is_file()  # the final one (the periodic interval is 1000 s)
     assert not [p for p in pids if _alive(p)], "processes left behind"
     assert "Traceback" not in err
+
+
+def test_launch_gives_up_loudly_after_max_restarts(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "a3c.cli", "launch", "--workers", "1", "--plain", "--run-dir",
+         str(run_dir), "--bind", f"tcp://127.0.0.1:{free_port()}", "--max-restarts", "1",
+         "--target-return", "none", "--total-steps", "100000000", "--time-limit", "120"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    killed: set[int] = set()
+    try:
+        deadline = time.monotonic() + 90
+        while proc.poll() is None and time.monotonic() < deadline:
+            try:
+                workers = json.loads((run_dir / "status.json").read_text())["workers"]
+            except (OSError, ValueError, KeyError):
+                workers = []
+            for w in workers:
+                pid = int(w["name"].split("-")[-2])
+                if pid not in killed and _alive(pid):
+                    os.kill(pid, signal.SIGKILL)
+                    killed.add(pid)
+            time.sleep(0.05)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, out + err
+    assert len(killed) == 2
+    assert "died 2 times in 10 minutes" in err and "giving up" in err
+    assert summary(run_dir)["stop_reason"] == "interrupted"  # the learner was stopped cleanly

@@ -121,8 +121,8 @@ def grad_msg(**kw) -> Message:
 
 def test_bad_messages_get_error_replies_counters_and_never_touch_the_model(server, worker):
     n = server.rule.numel
-    worker.send(grad_msg(tensors={"grad": np.zeros(n, np.float32)}))
-    assert worker.recv().body["reason"] == "unknown_worker"  # no hello yet
+    worker.send(grad_msg(run_id="", tensors={"grad": np.zeros(n, np.float32)}))
+    assert worker.recv().body["reason"] == "unknown_worker"  # never welcomed
     worker.hello()
     params, version = server.rule.params().copy(), server.rule.version
     bad = [
@@ -175,3 +175,29 @@ def test_episodes_drive_the_stop_rule(server, worker):
     while server.stop_reason is None and time.time() < deadline:
         time.sleep(0.05)
     assert server.stop_reason == "target" and server.counters.episodes == 3
+
+
+def test_a_worker_of_this_run_is_taken_back_without_hello(server, worker):
+    """After a learner restart (or being forgotten) a worker's payload carrying this run's id
+    is judged by the staleness rules: here it claims a version the learner never reached."""
+    n = server.rule.numel
+    worker.send(grad_msg(version=5, tensors={"grad": np.ones(n, np.float32)},
+                         body=P.Stats(steps=7).to_body()))
+    reply = worker.recv()
+    assert reply.kind == P.PARAMS and reply.version == 0  # dropped as from the future
+    assert server.counters.dropped_stale == 1 and server.counters.env_steps == 7
+    assert [e.name for e in server.workers.values()] == ["w-test"]
+    worker.send(grad_msg(version=0, tensors={"grad": np.ones(n, np.float32)}))
+    assert worker.recv().version == 1
+
+
+def test_hellos_beyond_max_workers_are_refused(server):
+    server.max_workers = 2
+    clients = [FakeWorker(server.endpoint, f"w{i}") for i in range(3)]
+    try:
+        kinds = [c.hello().kind for c in clients]
+        assert kinds == [P.WELCOME, P.WELCOME, P.ERROR]
+        assert server.rejected["full"] == 1 and len(server.workers) == 2
+    finally:
+        for c in clients:
+            c.close()

@@ -1,8 +1,11 @@
 """The worker's connection to the learner: a DEALER with Lazy Pirate retries.
 
-A request that gets no reply within the timeout closes the socket (LINGER 0), waits with a
-capped exponential backoff and reconnects with the same identity, so a learner restarted
-from a checkpoint is rejoined without restarting the worker.
+A request ends without a reply in two ways. The learner's connection drops (a socket monitor
+sees it at once, e.g. when the learner is killed): the request is lost, ZeroMQ reconnects by
+itself, and the caller says hello again after a short backoff. Or nothing comes back within
+the timeout: the socket is closed (LINGER 0), and after a capped exponential backoff a new one
+connects with the same identity. Either way a learner restarted from a checkpoint is rejoined
+without restarting the worker.
 """
 
 from __future__ import annotations
@@ -12,46 +15,69 @@ import time
 from collections.abc import Callable
 
 import zmq
+from zmq.utils.monitor import recv_monitor_message
 
+from a3c.keys import ClientKeys
 from a3c.protocol import STOP, Message, ProtocolError, decode
 from a3c.transport import connect_dealer, recv, send
+
+MONITORED = (zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+             | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
 
 
 class LearnerClient:
     """Request/reply to one learner, tolerant of its absence."""
 
     def __init__(self, address: str, identity: str, *, request_timeout: float,
-                 max_backoff: float, max_bytes: int, log: Callable[[str], None] | None = None):
+                 max_backoff: float, max_bytes: int, curve: ClientKeys | None = None,
+                 log: Callable[[str], None] | None = None):
         self.address = address
         self.identity = identity
         self.request_timeout = request_timeout
         self.max_backoff = max_backoff
         self.max_bytes = max_bytes
+        self.curve = curve
         self.log = log or (lambda text: print(text, file=sys.stderr, flush=True))
         self.ctx = zmq.Context()
         self.sock: zmq.Socket | None = None
+        self.monitor: zmq.Socket | None = None
+        self.poller = zmq.Poller()
         self.seq = 0
         self.run_id = ""
         self.backoff = 0.0
         self.last_send = 0.0
-        self.last_reply = time.monotonic()
         self.bytes_out = 0
         self.bytes_in = 0
         self.rejected = 0
         self.wait_s = 0.0
+        self.auth_failures = 0
         self._connect()
 
     def _connect(self) -> None:
         self.sock = connect_dealer(self.ctx, self.address, self.identity.encode(),
-                                   max_bytes=self.max_bytes)
+                                   max_bytes=self.max_bytes, curve=self.curve)
+        self.monitor = self.sock.get_monitor_socket(MONITORED)
+        self.poller = zmq.Poller()
+        self.poller.register(self.sock, zmq.POLLIN)
+        self.poller.register(self.monitor, zmq.POLLIN)
+
+    def _close(self) -> None:
+        if self.sock is not None:
+            self.sock.disable_monitor()
+            assert self.monitor is not None
+            self.monitor.close(0)
+            self.sock.close(0)
+            self.sock = self.monitor = None
+
+    def _back_off(self, why: str) -> None:
+        self.backoff = min(self.max_backoff, max(0.25, self.backoff * 2))
+        self.log(f"{why}; retrying in {self.backoff:.2f}s")
+        time.sleep(self.backoff)
 
     def reconnect(self) -> None:
         """Drop the socket and its queued messages, back off, connect again."""
-        if self.sock is not None:
-            self.sock.close(0)
-        self.backoff = min(self.max_backoff, max(0.25, self.backoff * 2))
-        self.log(f"no reply from learner at {self.address}; reconnecting in {self.backoff:.2f}s")
-        time.sleep(self.backoff)
+        self._close()
+        self._back_off(f"no reply from learner at {self.address}; reconnecting")
         self._connect()
 
     def send(self, msg: Message, copy: bool = False) -> int:
@@ -73,28 +99,46 @@ class LearnerClient:
         return self.seq
 
     def request(self, msg: Message, timeout: float | None = None) -> Message | None:
-        """Send ``msg`` and wait for its reply (or a STOP). None after a timeout (reconnected)."""
+        """Send ``msg`` and wait for its reply (or a STOP). None if it was lost."""
         return self.wait(self.send(msg), timeout)
 
     def wait(self, seq: int, timeout: float | None = None) -> Message | None:
-        """The reply to request ``seq`` (or a STOP). None after a timeout (reconnected)."""
+        """The reply to request ``seq`` (or a STOP). None if the request was lost: the
+        connection dropped (backed off) or the timeout passed (reconnected)."""
         start = time.monotonic()
         deadline = start + (timeout if timeout is not None else self.request_timeout)
-        assert self.sock is not None
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 self.wait_s += time.monotonic() - start
                 self.reconnect()
                 return None
-            if not self.sock.poll(int(remaining * 1000) + 1, zmq.POLLIN):
+            events = dict(self.poller.poll(int(remaining * 1000) + 1))
+            if self.monitor in events and self._connection_lost():
+                self.wait_s += time.monotonic() - start
+                self._back_off(f"lost the connection to the learner at {self.address}")
+                return None
+            if self.sock not in events:
                 continue
             reply = self._receive()
             if reply is not None and (reply.seq == seq or reply.kind == STOP):
                 self.wait_s += time.monotonic() - start
                 self.backoff = 0.0
-                self.last_reply = time.monotonic()
                 return reply
+
+    def _connection_lost(self) -> bool:
+        """Drain monitor events; True if the connection dropped or its handshake failed."""
+        lost = False
+        assert self.monitor is not None
+        while self.monitor.poll(0):
+            event = recv_monitor_message(self.monitor)["event"]
+            if event != zmq.EVENT_DISCONNECTED:
+                self.auth_failures += 1
+                if self.auth_failures == 1:
+                    self.log("the CURVE handshake with the learner failed: check --keys "
+                             "(the learner's public key and this worker's key pair)")
+            lost = True
+        return lost
 
     def _receive(self) -> Message | None:
         assert self.sock is not None
@@ -112,7 +156,5 @@ class LearnerClient:
         return msg
 
     def close(self) -> None:
-        if self.sock is not None:
-            self.sock.close(0)
-            self.sock = None
+        self._close()
         self.ctx.term()

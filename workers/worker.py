@@ -19,6 +19,7 @@ import torch
 
 from a3c.config import TrainConfig, WorkerOptions, to_argv, train_config_from_dict
 from a3c.errors import UserError
+from a3c.keys import client_keys
 from a3c.models import build_model, spaces_description
 from a3c.params import FlatParams, model_signature
 from a3c.protocol import (
@@ -41,6 +42,7 @@ from workers.client import LearnerClient
 from workers.rollout import RolloutCollector
 
 SEED_STRIDE = 1009
+MAX_BYTES = 1 << 30  # what a worker accepts from its learner (parameters can be large)
 
 
 class Shutdown(Exception):
@@ -97,10 +99,12 @@ class Worker:
     def __init__(self, opts: WorkerOptions):
         self.opts = opts
         self.name = f"{socket.gethostname()}-{os.getpid()}-{opts.index}"
+        curve = (client_keys(opts.keys, opts.key_name or f"worker-{opts.index}")
+                 if opts.keys else None)
         self.client = LearnerClient(opts.connect, self.name,
                                     request_timeout=opts.request_timeout,
-                                    max_backoff=opts.max_backoff, max_bytes=256 << 20,
-                                    log=self.log)
+                                    max_backoff=opts.max_backoff, max_bytes=MAX_BYTES,
+                                    curve=curve, log=self.log)
         self.session: Session | None = None
         self.lost_since: float | None = None
 
@@ -115,6 +119,7 @@ class Worker:
                     return 0
                 if self.session is not None and self.session.same_run(welcome):
                     self.session.load(welcome)
+                    self.log(f"rejoined run {welcome.run_id} at version {welcome.version}")
                 else:
                     if self.session is not None:
                         self.session.close()

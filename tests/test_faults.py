@@ -1,0 +1,115 @@
+"""Faults over real processes: a learner killed and resumed, damaged checkpoints on resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT, free_port
+
+pytestmark = pytest.mark.slow
+
+PY = [sys.executable, "-m", "a3c.cli"]
+
+
+def status_of(run_dir: Path) -> dict:
+    try:
+        return json.loads((run_dir / "status.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def wait_until(pred, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def checkpoint_entries(run_dir: Path) -> list[dict]:
+    try:
+        return json.loads((run_dir / "checkpoints" / "index.json").read_text())["checkpoints"]
+    except (OSError, ValueError, KeyError):
+        return []
+
+
+def test_learner_killed_then_resumed_is_rejoined_by_the_same_workers(tmp_path):
+    run_dir = tmp_path / "run"
+    addr = f"tcp://127.0.0.1:{free_port()}"
+    learner = subprocess.Popen(
+        [*PY, "learner", "--bind", addr, "--run-dir", str(run_dir), "--seed", "7",
+         "--lr", "3e-3", "--checkpoint-every", "0.3", "--total-steps", "5000000",
+         "--time-limit", "150"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        cwd=ROOT)
+    workers = subprocess.Popen([*PY, "worker", "--connect", addr, "--workers", "2"],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               cwd=ROOT)
+    resumed = None
+    try:
+        wait_until(lambda: status_of(run_dir).get("env_steps", 0) > 60_000
+                   and len(checkpoint_entries(run_dir)) >= 2, 60, "training and checkpoints")
+        learner.send_signal(signal.SIGKILL)
+        learner.wait(10)
+        killed_at = time.monotonic()
+        last = checkpoint_entries(run_dir)[-1]
+        resumed = subprocess.Popen([*PY, "learner", "--resume", str(run_dir)],
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                   cwd=ROOT)
+        out, _ = resumed.communicate(timeout=160)
+        w_out, _ = workers.communicate(timeout=30)
+    finally:
+        for p in (learner, workers, resumed):
+            if p is not None and p.poll() is None:
+                p.kill()
+    assert resumed.returncode == 0, out
+    assert workers.returncode == 0, w_out  # never restarted: they exit when told to stop
+    assert w_out.count("lost the connection to the learner") >= 2, w_out
+    assert w_out.count("rejoined run") == 2 and w_out.count("learner says stop (target)") == 2
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["solved"] and summary["resumed_from"].endswith(last["file"])
+    assert summary["updates"] > last["updates"]  # counters continued from the checkpoint
+    # both surviving workers (same processes) came back to the resumed learner
+    times = [float(t) for t in re.findall(r"\[\s*([\d.]+)s\]: worker \S+ (?:re)?joined", out)]
+    listening = float(re.search(r"\[\s*([\d.]+)s\]: run \w+ listening", out).group(1))
+    assert len(times) == 2, out
+    rejoin_s = max(times) - listening
+    print(f"\nreconnect after learner restart: {rejoin_s:.3f}s after it listened; "
+          f"{time.monotonic() - killed_at:.1f}s from the kill to the end of the run")
+    assert rejoin_s < 5.0
+
+
+def test_resume_sets_a_truncated_checkpoint_aside_and_uses_the_previous(tmp_path):
+    run_dir = tmp_path / "run"
+    first = subprocess.run(
+        [*PY, "launch", "--workers", "1", "--plain", "--run-dir", str(run_dir), "--bind",
+         f"tcp://127.0.0.1:{free_port()}", "--target-return", "none", "--total-steps", "40000",
+         "--checkpoint-every", "0.2", "--eval-episodes", "0"],
+        capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert first.returncode == 0, first.stdout + first.stderr
+    entries = checkpoint_entries(run_dir)
+    assert len(entries) >= 2
+    newest = run_dir / "checkpoints" / entries[-1]["file"]
+    newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])
+    proc = subprocess.run(
+        [*PY, "launch", "--workers", "1", "--plain", "--resume", str(run_dir),
+         "--total-steps", "60000"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    log = (run_dir / "logs" / "learner.log").read_text()
+    assert f"checkpoint {newest} is unusable" in log
+    assert f"resumed from {run_dir / 'checkpoints' / entries[-2]['file']}" in log
+    assert newest.with_name(newest.name + ".damaged").exists()
+    assert all(e["file"] != newest.name for e in checkpoint_entries(run_dir))
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["env_steps"] >= 60000 and summary["stop_reason"] == "total_steps"
+    assert os.path.basename(summary["resumed_from"]) == entries[-2]["file"]
