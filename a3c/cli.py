@@ -33,15 +33,21 @@ from a3c.presets import preset_for
 
 def add_fields(parser: argparse.ArgumentParser, cls: type, title: str,
                skip: Sequence[str] = ()) -> None:
-    """One flag per dataclass field, its help from the field's metadata."""
-    group = parser.add_argument_group(title)
+    """One flag per dataclass field, its help from the field's metadata (fields with a
+    ``group`` get their own section)."""
+    groups: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
+        section = f.metadata.get("group")
+        name = f"{title} ({section})" if section else title
+        if name not in groups:
+            groups[name] = parser.add_argument_group(name)
+        group = groups[name]
         default = field_default(f)
         help_text = f.metadata.get("help", "")
         if isinstance(default, bool):
-            group.add_argument(flag(f.name), action=argparse.BooleanOptionalAction,
+            group.add_argument(flag(f.name), dest=f.name, action=argparse.BooleanOptionalAction,
                                default=argparse.SUPPRESS,
                                help=f"{help_text} (default: {default})")
             continue
@@ -49,7 +55,7 @@ def add_fields(parser: argparse.ArgumentParser, cls: type, title: str,
         if isinstance(default, dict):
             shown = json.dumps(default)
         choices = f.metadata.get("choices")
-        group.add_argument(flag(f.name), default=argparse.SUPPRESS, choices=choices,
+        group.add_argument(flag(f.name), dest=f.name, default=argparse.SUPPRESS, choices=choices,
                            metavar=f.name.upper() if not choices else None,
                            help=f"{help_text} (default: {shown})")
 
@@ -75,7 +81,8 @@ def base_values(ns: argparse.Namespace, file_values: dict[str, Any]) -> dict[str
         saved = read_run_config(folder)
         return {**saved, "run_dir": folder, "resume": folder}
     if getattr(ns, "preset", True):
-        return preset_for(str(given.get("env", TrainConfig.env)))
+        return preset_for(str(given.get("env", TrainConfig.env)),
+                          str(given.get("algo", TrainConfig.algo)))
     return {}
 
 
@@ -150,6 +157,8 @@ def _eval_parser(sub: Any) -> None:
     p.add_argument("--greedy", action="store_true",
                    help="take the most likely action instead of sampling from the policy")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--show-table", action="store_true",
+                   help="qlearn: print the Q table and the greedy policy on the map")
     p.set_defaults(func=cmd_eval)
 
 
@@ -227,10 +236,13 @@ def cmd_eval(ns: argparse.Namespace) -> int:
     if ns.episodes < 1:
         raise UserError("--episodes must be >= 1")
     result = evaluate_checkpoint(ns.checkpoint, ns.episodes, seed=ns.seed, env=ns.env,
-                                 greedy=ns.greedy)
+                                 greedy=ns.greedy, show_table=ns.show_table)
+    table = result.pop("table")
     if ns.json:
-        print(json.dumps(result))
+        print(json.dumps(result if table is None else {**result, "table": table}))
     else:
+        if table is not None:
+            print(table)
         print(f"{result['env']}: {result['mean']:.2f} +/- {result['std']:.2f} over "
               f"{result['episodes']} episodes (checkpoint {result['checkpoint']})")
     return 0

@@ -16,7 +16,7 @@ from typing import Any
 
 from a3c.errors import UserError
 
-ALGOS = ("a3c",)
+ALGOS = ("a3c", "a2c", "ppo", "dqn", "qlearn")
 OPTIMIZERS = ("rmsprop", "adam")
 
 
@@ -28,6 +28,14 @@ def opt(default: Any, help: str, **meta: Any) -> Any:
     return field(default=default, metadata={"help": help, **meta})
 
 
+def ppo(default: Any, help: str, **meta: Any) -> Any:
+    return opt(default, help, group="ppo", **meta)
+
+
+def dqn(default: Any, help: str, **meta: Any) -> Any:
+    return opt(default, help, group="dqn and qlearn", **meta)
+
+
 @dataclass
 class TrainConfig:
     """Everything that defines a run; the learner sends it to every worker in the welcome."""
@@ -36,11 +44,12 @@ class TrainConfig:
     env: str = opt("CartPole-v1", "environment spec (a registered gymnasium id)")
     env_kwargs: dict = opt({}, "JSON object of keyword arguments passed to the env")
     envs_per_worker: int = opt(8, "envs each worker steps as one vector env", minimum=1)
-    t_max: int = opt(16, "rollout length in steps per env before each gradient", minimum=1)
+    t_max: int = opt(16, "rollout length in steps per env before each payload", minimum=1)
     gamma: float = opt(0.99, "discount factor", minimum=0.0, maximum=1.0)
     gae_lambda: float = opt(1.0, "GAE lambda (1.0 gives the A3C paper's n-step returns)",
                             minimum=0.0, maximum=1.0)
-    lr: float = opt(7e-4, "learning rate", exclusive_minimum=0.0)
+    lr: float = opt(7e-4, "learning rate (the step size alpha for qlearn)",
+                    exclusive_minimum=0.0)
     lr_anneal: bool = opt(True, "anneal the learning rate linearly to 0 over --total-steps")
     optimizer: str = opt("rmsprop", "optimizer on the learner (statistics shared by all workers)",
                          choices=OPTIMIZERS)
@@ -64,12 +73,58 @@ class TrainConfig:
                              minimum=1)
     eval_episodes: int = opt(20, "episodes of the final evaluation (0 skips it)", minimum=0)
     eval_greedy: bool = opt(False, "evaluate with the most likely action instead of sampling "
-                            "(sampling is the policy the stop rule judged)")
-    max_staleness: int = opt(16, "drop gradients computed more than this many versions ago",
+                            "(sampling is the policy the stop rule judged; dqn and qlearn "
+                            "always evaluate greedily)")
+    max_staleness: int = opt(16, "a3c: drop gradients computed more than this many versions ago",
                              minimum=0)
+    sync_timeout: float = opt(10.0, "a2c and synchronous ppo: seconds a step waits for the "
+                              "slowest live worker before going on without it",
+                              exclusive_minimum=0.0)
+    # ppo
+    epochs: int = ppo(4, "epochs over each batch of rollouts", minimum=1)
+    minibatches: int = ppo(4, "minibatches per epoch", minimum=1)
+    clip_coef: float = ppo(0.2, "clipping range of the probability ratio", exclusive_minimum=0.0)
+    clip_vloss: bool = ppo(False, "clip the value loss around the behaviour values too")
+    norm_adv: bool = ppo(True, "normalize advantages within each minibatch")
+    target_kl: float = ppo(0.0, "stop a batch's epochs once the approximate KL exceeds this "
+                           "(0: never)", minimum=0.0)
+    kl_penalty: bool = ppo(False, "the adaptive KL penalty objective instead of clipping")
+    kl_coef: float = ppo(1.0, "initial KL penalty coefficient (adapted toward --kl-target)",
+                         minimum=0.0)
+    kl_target: float = ppo(0.01, "KL the adaptive penalty aims for", exclusive_minimum=0.0)
+    asynchronous: bool = ppo(False, "use each rollout as it arrives instead of waiting for every "
+                             "worker's", flag="--async")
+    max_policy_lag: int = ppo(4, "with --async: drop rollouts more than this many versions old",
+                              minimum=0)
+    # dqn and qlearn
+    buffer_size: int = dqn(100_000, "replay capacity in transitions", minimum=1)
+    batch_size: int = dqn(64, "transitions per learner step", minimum=1)
+    learning_starts: int = dqn(1000, "transitions in the replay before learning starts",
+                               minimum=0)
+    replay_ratio: float = dqn(8.0, "transitions sampled for learning per env step",
+                              exclusive_minimum=0.0)
+    target_update: int = dqn(1000, "learner steps between target network updates", minimum=1)
+    tau: float = dqn(1.0, "target update: 1 copies the network; below 1, Polyak averaging",
+                     exclusive_minimum=0.0, maximum=1.0)
+    param_interval: int = dqn(10, "learner steps between parameter versions sent to workers",
+                              minimum=1)
+    eps_start: float = dqn(1.0, "initial exploration epsilon", minimum=0.0, maximum=1.0)
+    eps_end: float = dqn(0.05, "final exploration epsilon", minimum=0.0, maximum=1.0)
+    eps_fraction: float = dqn(0.1, "fraction of --total-steps over which epsilon decays",
+                              exclusive_minimum=0.0, maximum=1.0)
+    apex_eps: bool = dqn(False, "per-worker constant epsilons 0.4^(1 + 7 i / 7) over slots i mod "
+                         "8, as in Ape-X, instead of the decaying schedule")
+    n_step: int = dqn(1, "n-step returns for the TD target", minimum=1)
+    dueling: bool = dqn(False, "dueling Q head (value + advantage streams)")
+    prioritized: bool = dqn(False, "prioritized replay (proportional)")
+    per_alpha: float = dqn(0.6, "prioritization exponent", minimum=0.0)
+    per_beta: float = dqn(0.4, "initial importance-sampling exponent (annealed to 1)",
+                          minimum=0.0, maximum=1.0)
+    # run files and liveness
     checkpoint_every: float = opt(60.0, "seconds between checkpoints", exclusive_minimum=0.0)
     checkpoint_every_updates: int = opt(0, "also checkpoint every this many updates (0: off)",
                                         minimum=0)
+    checkpoint_replay: bool = dqn(False, "include the replay buffer in checkpoints")
     keep_checkpoints: int = opt(3, "checkpoints kept on disk", minimum=1)
     log_every: float = opt(1.0, "seconds between metrics rows", exclusive_minimum=0.0)
     heartbeat_interval: float = opt(1.0, "seconds between worker heartbeats",
@@ -103,6 +158,11 @@ def target_value(raw: Any) -> float | None | str:
     if not math.isfinite(value):
         raise UserError(f"--target-return must be finite, got {raw!r}")
     return value
+
+
+# Fields whose flag is not their name ("async" is a Python keyword).
+FLAG_NAMES = {f.name: f.metadata["flag"] for f in dataclasses.fields(TrainConfig)
+              if "flag" in f.metadata}
 
 
 @dataclass
@@ -162,8 +222,8 @@ class LaunchOptions:
 
 
 def flag(name: str) -> str:
-    """The command-line spelling of a field name."""
-    return "--" + name.replace("_", "-")
+    """The command-line spelling of a field name (see ``flag_of`` for renamed ones)."""
+    return FLAG_NAMES.get(name, "--" + name.replace("_", "-"))
 
 
 def to_argv(obj: Any) -> list[str]:
@@ -172,7 +232,7 @@ def to_argv(obj: Any) -> list[str]:
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         if isinstance(value, bool):
-            argv.append(flag(f.name) if value else "--no-" + f.name.replace("_", "-"))
+            argv.append(flag(f.name) if value else "--no-" + flag(f.name)[2:])
         elif isinstance(value, list):
             argv.append(f"{flag(f.name)}={','.join(str(v) for v in value)}")
         elif isinstance(value, dict):

@@ -6,14 +6,14 @@ from typing import Any
 
 import numpy as np
 
-from a3c.models import ActorCritic
+from a3c.models import Model
 from a3c.stepper import Stepper, sample_actions
 from envs import make_vec_env
 
 MAX_EVAL_ENVS = 32
 
 
-def evaluate(model: ActorCritic, spec: str, episodes: int, *, seed: int,
+def evaluate(model: Model, spec: str, episodes: int, *, seed: int,
              env_kwargs: dict[str, Any] | None = None, greedy: bool = False) -> list[float]:
     """Returns of ``episodes`` episodes, each env running its fixed share of them.
 
@@ -22,6 +22,7 @@ def evaluate(model: ActorCritic, spec: str, episodes: int, *, seed: int,
     """
     if episodes <= 0:
         return []
+    greedy = greedy or model.greedy_only  # action values: act on the best one
     n = min(episodes, MAX_EVAL_ENVS)
     quota = np.array([episodes // n + (i < episodes % n) for i in range(n)])
     venv = make_vec_env(spec, n, env_kwargs)
@@ -42,7 +43,7 @@ def evaluate(model: ActorCritic, spec: str, episodes: int, *, seed: int,
 
 
 def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None = None,
-                        greedy: bool = False) -> dict[str, Any]:
+                        greedy: bool = False, show_table: bool = False) -> dict[str, Any]:
     """Load a checkpoint (weights only) and evaluate its policy; a JSON-able report."""
     import statistics
 
@@ -51,7 +52,7 @@ def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None 
     from a3c.checkpoint import load_checkpoint
     from a3c.config import train_config_from_dict
     from a3c.errors import UserError
-    from a3c.models import build_model
+    from a3c.models import QTable, build_model
     from envs import env_info
 
     torch.set_num_threads(1)
@@ -60,8 +61,7 @@ def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None 
     cfg = train_config_from_dict(ckpt["config"])
     spec = env or cfg.env
     info = env_info(spec, cfg.env_kwargs)
-    model = build_model(info.observation_space, info.action_space, hidden=cfg.hidden,
-                        lstm=cfg.lstm, lstm_size=cfg.lstm_size)
+    model = build_model(cfg, info.observation_space, info.action_space)
     try:
         model.load_state_dict(ckpt["model"])
     except RuntimeError as e:
@@ -69,7 +69,39 @@ def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None 
     model.eval()
     returns = evaluate(model, spec, episodes, seed=seed, env_kwargs=cfg.env_kwargs,
                        greedy=greedy)
+    table = None
+    if show_table:
+        if not isinstance(model, QTable):
+            raise UserError("--show-table needs a qlearn checkpoint")
+        table = table_report(model.table.detach().numpy(), spec, cfg.env_kwargs)
     return {"checkpoint": str(file), "env": spec, "algo": cfg.algo, "episodes": len(returns),
+            "table": table,
             "mean": statistics.fmean(returns),
             "std": statistics.pstdev(returns) if len(returns) > 1 else 0.0,
             "min": min(returns), "max": max(returns), "greedy": greedy}
+
+
+ARROWS = "\u2190\u2193\u2192\u2191"  # FrozenLake's actions: left, down, right, up
+
+
+def table_report(table: np.ndarray, spec: str, env_kwargs: dict[str, Any] | None = None) -> str:
+    """A Q table as text, and for grid maps (FrozenLake) the greedy policy as arrows."""
+    from envs import make_env
+
+    lines = ["Q table (rows: states, columns: actions)"]
+    for s, row in enumerate(table):
+        lines.append(f"{s:4d}  " + "  ".join(f"{q:8.4f}" for q in row))
+    env = make_env(spec, **(env_kwargs or {}))
+    desc = getattr(env.unwrapped, "desc", None)
+    env.close()
+    if desc is not None and table.shape[1] == 4:
+        lines.append("greedy policy (H hole, G goal)")
+        cols = desc.shape[1]
+        for r, row in enumerate(desc):
+            cells = []
+            for c, ch in enumerate(row):
+                ch = ch.decode() if isinstance(ch, bytes) else str(ch)
+                s = r * cols + c
+                cells.append(ch if ch in "HG" else ARROWS[int(np.argmax(table[s]))])
+            lines.append(" ".join(cells))
+    return "\n".join(lines)

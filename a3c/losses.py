@@ -66,3 +66,71 @@ def actor_critic_loss(logits: torch.Tensor, values: torch.Tensor, actions: torch
     loss = policy_loss + value_coef * value_loss - entropy_coef * mean_entropy
     return loss, {"policy_loss": policy_loss.item(), "value_loss": value_loss.item(),
                   "entropy": mean_entropy.item()}
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``x`` over entries where ``mask`` is 1 (0 when nothing is masked in)."""
+    return (x * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+def normalize_advantages(adv: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """(adv - mean) / (std + 1e-8) over the masked entries; a single entry becomes 0."""
+    mean = masked_mean(adv, mask)
+    var = masked_mean((adv - mean) ** 2, mask)
+    return (adv - mean) / (var.sqrt() + 1e-8)
+
+
+def ppo_loss(new_logp: torch.Tensor, old_logp: torch.Tensor, advantages: torch.Tensor,
+             new_values: torch.Tensor, old_values: torch.Tensor, returns: torch.Tensor,
+             entropy: torch.Tensor, mask: torch.Tensor, *, clip_coef: float, clip_vloss: bool,
+             value_coef: float, entropy_coef: float, kl_coef: float | None = None
+             ) -> tuple[torch.Tensor, dict[str, float]]:
+    """The PPO objective over a flat minibatch (all arguments [B]; ``mask`` 1 for real steps).
+
+    Clipped surrogate ``max(-A r, -A clip(r, 1-c, 1+c))`` with ``r = pi/pi_old``, or, when
+    ``kl_coef`` is given, the KL-penalty surrogate ``-A r + kl_coef * KL``. KL is estimated per
+    sample as ``(r - 1) - log r`` (unbiased and non-negative).
+    """
+    log_ratio = new_logp - old_logp
+    ratio = log_ratio.exp()
+    kl = (ratio - 1) - log_ratio
+    if kl_coef is None:
+        surrogate = torch.max(-advantages * ratio,
+                              -advantages * ratio.clamp(1 - clip_coef, 1 + clip_coef))
+    else:
+        surrogate = -advantages * ratio + kl_coef * kl
+    policy_loss = masked_mean(surrogate, mask)
+    v_err = (new_values - returns) ** 2
+    if clip_vloss:
+        clipped = old_values + (new_values - old_values).clamp(-clip_coef, clip_coef)
+        v_err = torch.max(v_err, (clipped - returns) ** 2)
+    value_loss = 0.5 * masked_mean(v_err, mask)
+    mean_entropy = masked_mean(entropy, mask)
+    loss = policy_loss + value_coef * value_loss - entropy_coef * mean_entropy
+    with torch.no_grad():
+        clipfrac = masked_mean(((ratio - 1).abs() > clip_coef).float(), mask)
+        approx_kl = masked_mean(kl, mask)
+    return loss, {"policy_loss": policy_loss.item(), "value_loss": value_loss.item(),
+                  "entropy": mean_entropy.item(), "approx_kl": approx_kl.item(),
+                  "clipfrac": clipfrac.item()}
+
+
+def double_dqn_target(rewards: torch.Tensor, discounts: torch.Tensor,
+                      next_q_online: torch.Tensor, next_q_target: torch.Tensor) -> torch.Tensor:
+    """r + discount * Q_target(s', argmax_a Q_online(s', a)).
+
+    ``rewards`` are the (n-step) discounted reward sums; ``discounts`` are gamma^n where the
+    bootstrap state is not terminal (a truncated episode still bootstraps) and 0 where it is.
+    """
+    best = next_q_online.argmax(-1, keepdim=True)
+    return rewards + discounts * next_q_target.gather(-1, best).squeeze(-1)
+
+
+def q_learning_update(table: np.ndarray, states: np.ndarray, actions: np.ndarray,
+                      rewards: np.ndarray, next_states: np.ndarray, terminated: np.ndarray,
+                      alpha: float, gamma: float) -> None:
+    """Tabular Q(s,a) += alpha (r + gamma max_a' Q(s',a') - Q(s,a)), transition by transition
+    in order (a batch may visit the same pair twice), in place."""
+    for s, a, r, s2, term in zip(states, actions, rewards, next_states, terminated, strict=True):
+        target = r + (0.0 if term else gamma * table[s2].max())
+        table[s, a] += alpha * (target - table[s, a])

@@ -29,8 +29,16 @@ COLUMNS = (
     "losses/value_loss",
     "losses/entropy",
     "losses/grad_norm",
+    "losses/approx_kl",  # ppo
+    "losses/clipfrac",
+    "losses/kl_coef",
+    "losses/td_loss",  # dqn
+    "losses/q_mean",
+    "losses/replay_size",
+    "losses/epsilon",  # dqn and qlearn workers' exploration
     "transport/staleness",
     "transport/dropped_stale",
+    "transport/sync_missed",
     "transport/rejected",
     *(f"transport/rejected_{r}" for r in REJECT_COUNTERS),
     "transport/live_workers",

@@ -1,24 +1,46 @@
-"""Per-env hyperparameter presets, as rl-baselines3-zoo keeps them.
+"""Per-env, per-algorithm hyperparameter presets, as rl-baselines3-zoo keeps them.
 
 A preset sits between the dataclass defaults and the user's own settings:
-defaults < preset for --env < --config file < flags. ``--no-preset`` skips it. The defaults
-themselves are the A3C paper's; a preset records what was measured to work best for one env.
+defaults < preset for (--env, --algo) < --config file < flags. ``--no-preset`` skips it. The
+defaults themselves are the A3C paper's; a preset records what was measured to work best for
+one env and algorithm with ``launch --workers 2`` on 2 cores (scripts/bench_cartpole.py).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-PRESETS: dict[str, dict[str, Any]] = {
-    # Measured on 2 cores with `launch --workers 2` (scripts/bench_cartpole.py): 32 envs per
-    # worker and short rollouts keep both cores busy; the paper's RMSProp (alpha 0.99, eps 0.1)
-    # with a larger step suits the per-sample mean loss; no entropy bonus, since the stop rule
-    # judges the stochastic training policy.
-    "CartPole-v1": {"envs_per_worker": 32, "t_max": 5, "lr": 1e-2, "entropy_coef": 0.0,
-                    "total_steps": 1_000_000},
+PRESETS: dict[tuple[str, str], dict[str, Any]] = {
+    # 32 envs per worker and short rollouts keep both cores busy; the paper's RMSProp (alpha
+    # 0.99, eps 0.1) with a larger step suits the per-sample mean loss; no entropy bonus, since
+    # the stop rule judges the stochastic training policy.
+    ("CartPole-v1", "a3c"): {"envs_per_worker": 32, "t_max": 5, "lr": 1e-2, "entropy_coef": 0.0,
+                             "total_steps": 1_000_000},
+    ("CartPole-v1", "a2c"): {"envs_per_worker": 32, "t_max": 5, "lr": 1e-2, "entropy_coef": 0.0,
+                             "total_steps": 1_000_000},
+    # rl-baselines3-zoo's PPO for CartPole-v1 (8 envs, 32 steps, 20 epochs, lambda 0.8, gamma
+    # 0.98, lr 1e-3 annealed), split over two workers, with its 0.5 gradient clipping.
+    ("CartPole-v1", "ppo"): {"envs_per_worker": 8, "t_max": 32, "epochs": 20, "minibatches": 2,
+                             "gae_lambda": 0.8, "gamma": 0.98, "lr": 1e-3, "optimizer": "adam",
+                             "entropy_coef": 0.0, "max_grad_norm": 0.5, "total_steps": 100_000},
+    # Near rl-baselines3-zoo's DQN for CartPole-v1 (batch 64, 1e5 buffer, 1000 learning starts,
+    # net [256, 256], Adam, gradient clipping 10). The zoo's own settings (lr 2.3e-3, 32 samples
+    # per env step, epsilon 0.04 after 16% of 5e4 steps) never met the 475 rule here, nor in
+    # SB3 itself within its 5e4 steps; 3-step returns, lr 1e-3, 8 samples per env step, a target
+    # synced every 250 learner steps and a short exploration phase (5% of 2e5 steps, to 0.01) did.
+    ("CartPole-v1", "dqn"): {"envs_per_worker": 4, "t_max": 16, "lr": 1e-3, "lr_anneal": False,
+                             "optimizer": "adam", "hidden": [256, 256], "batch_size": 64,
+                             "buffer_size": 100_000, "learning_starts": 1000, "n_step": 3,
+                             "replay_ratio": 8.0, "target_update": 250, "eps_end": 0.01,
+                             "eps_fraction": 0.05, "total_steps": 200_000,
+                             "max_grad_norm": 10.0},
+    # Tabular Q-learning on the slippery 4x4 lake: alpha 0.1 annealed to 0, long exploration.
+    ("FrozenLake-v1", "qlearn"): {"lr": 0.1, "gamma": 0.99, "envs_per_worker": 8, "t_max": 32,
+                                  "eps_fraction": 0.5, "eps_end": 0.05, "param_interval": 100,
+                                  "total_steps": 500_000, "target_window": 100},
 }
 
 
-def preset_for(env: str) -> dict[str, Any]:
-    """The preset settings for ``env`` (empty when there is none)."""
-    return dict(PRESETS.get(env, {}))
+def preset_for(env: str, algo: str) -> dict[str, Any]:
+    """The preset settings for ``env`` and ``algo`` (empty when there is none)."""
+    return dict(PRESETS.get((env, algo), {}))

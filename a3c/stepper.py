@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from a3c.models import ActorCritic, State
+from a3c.models import Model, State
 
 
 @dataclass
@@ -36,7 +36,7 @@ class Transition:
 class Stepper:
     """A vector env, its current observations, per-env LSTM state and episode tallies."""
 
-    def __init__(self, venv: gym.vector.VectorEnv, model: ActorCritic, seed: int | None):
+    def __init__(self, venv: gym.vector.VectorEnv, model: Model, seed: int | None):
         self.venv = venv
         self.model = model
         self.n = venv.num_envs
@@ -91,3 +91,12 @@ def sample_actions(logits: torch.Tensor, greedy: bool = False) -> np.ndarray:
     if greedy:
         return logits.argmax(-1).numpy()
     return torch.multinomial(torch.softmax(logits, -1), 1).squeeze(-1).numpy()
+
+
+def epsilon_greedy(q: torch.Tensor, eps: float, rng: np.random.Generator) -> np.ndarray:
+    """The best action by ``q`` [N, A], replaced by a uniform one with probability ``eps``."""
+    best = q.argmax(-1).numpy()
+    explore = np.less(rng.random(best.shape[0]), eps)
+    if not explore.any():
+        return best
+    return np.where(explore, rng.integers(0, q.shape[-1], size=best.shape[0]), best)

@@ -1,22 +1,21 @@
-"""A3C's learner half: apply each worker's gradient the moment it arrives.
+"""A3C's and A2C's learner halves: apply workers' gradients of the actor-critic loss.
 
-One optimizer over the flat parameter vector holds the statistics all workers share (the A3C
-paper's shared RMSProp, see learner.optim). The rule never touches sockets; the server hands
-it arrays.
+A3C applies each gradient the moment it arrives; one optimizer over the flat parameter vector
+holds the statistics all workers share (the A3C paper's shared RMSProp, see learner.optim).
+A2C waits for one gradient from every live worker at version v, averages them weighted by
+their transitions (so the step equals one batched update on the union of the workers' data),
+steps once, and only then releases v+1.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
-import torch
 
-from a3c.config import TrainConfig
-from a3c.models import ActorCritic
-from a3c.params import FlatParams
-from learner.optim import make_optimizer
+from a3c.protocol import Message, parse_stats, require
+from learner.base import Barrier, Outcome, Rule
 
 
 @dataclass
@@ -30,38 +29,13 @@ class Applied:
     reason: str = ""
 
 
-def clip_grad_norm(grad: torch.Tensor, max_norm: float) -> float:
-    """Scale ``grad`` in place to at most ``max_norm`` (0: no clipping); the norm before."""
-    norm = float(torch.linalg.vector_norm(grad))
-    if max_norm > 0 and norm > max_norm:
-        grad.mul_(max_norm / (norm + 1e-6))
-    return norm
+class A3CRule(Rule):
+    """One optimizer step per accepted gradient, the moment it arrives."""
 
+    payload = "gradients"
 
-class A3CRule:
-    """Holds the global model and optimizer; one optimizer step per accepted gradient."""
-
-    def __init__(self, model: ActorCritic, cfg: TrainConfig):
-        self.model = model
-        self.cfg = cfg
-        self.flat = FlatParams(model)
-        self.optimizer = make_optimizer(cfg.optimizer, self.flat.numel, rms_alpha=cfg.rms_alpha,
-                                        rms_eps=cfg.rms_eps, adam_eps=cfg.adam_eps)
-        self.version = 0
-
-    @property
-    def numel(self) -> int:
-        return self.flat.numel
-
-    def params(self) -> np.ndarray:
-        """The current flat parameters (a view: copy before the next step if kept)."""
-        return self.flat.numpy()
-
-    def learning_rate(self, progress: float) -> float:
-        """Linear annealing to 0 over the step budget (``progress`` in [0, 1])."""
-        if not self.cfg.lr_anneal:
-            return self.cfg.lr
-        return self.cfg.lr * max(0.0, 1.0 - progress)
+    def check(self, msg: Message) -> None:
+        require(msg, {"grad": (self.numel,)}, {"grad": "float32"})
 
     def apply(self, grad: np.ndarray, version: int, progress: float) -> Applied:
         """Apply a flat gradient computed at parameter ``version`` unless it is too stale."""
@@ -71,19 +45,49 @@ class A3CRule:
         if staleness > self.cfg.max_staleness:
             return Applied(False, staleness, reason="stale")
         np.copyto(self.flat.grad_numpy(), grad)
-        norm = clip_grad_norm(self.flat.grad, self.cfg.max_grad_norm)
-        lr = self.learning_rate(progress)
-        # Updating the flat buffer in place moves every model parameter (they are views).
-        with torch.no_grad():
-            self.optimizer.step(self.flat.data, self.flat.grad, lr)
+        norm, lr = self.step(progress)
         self.version += 1
         return Applied(True, staleness, norm, lr)
 
-    def state_dict(self) -> dict[str, Any]:
-        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "version": self.version}
+    def submit(self, worker: bytes, msg: Message, progress: float,
+               live: set[bytes]) -> Outcome:
+        result = self.apply(msg.tensors["grad"], msg.version, progress)
+        if not result.applied:
+            return Outcome(release=[worker], dropped=1, staleness=[result.staleness])
+        return Outcome(release=[worker], updates=1, staleness=[result.staleness],
+                       stats={"grad_norm": result.grad_norm}, per_worker={worker: 1})
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.model.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.version = int(state["version"])
+
+class A2CRule(A3CRule):
+    """Synchronous: average one gradient per live worker at version v, then step."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.barrier = Barrier(self.cfg.sync_timeout)
+
+    def submit(self, worker: bytes, msg: Message, progress: float,
+               live: set[bytes]) -> Outcome:
+        if msg.version != self.version:  # computed before the last step: too late
+            return Outcome(release=[worker], dropped=1, staleness=[self.version - msg.version])
+        weight = max(parse_stats(msg.body).steps, 1)
+        self.barrier.add(worker, (np.array(msg.tensors["grad"]), weight), time.monotonic())
+        return self._maybe_step(live, progress)
+
+    def tick(self, now: float, live: set[bytes], progress: float) -> Outcome:
+        return self._maybe_step(live, progress, now)
+
+    def _maybe_step(self, live: set[bytes], progress: float,
+                    now: float | None = None) -> Outcome:
+        if not self.barrier.due(live, time.monotonic() if now is None else now):
+            return Outcome()
+        members = self.barrier.take()
+        grad = self.flat.grad_numpy()
+        grad[:] = 0.0
+        total = sum(w for _, w in members.values())
+        for g, w in members.values():
+            grad += g * (w / total)
+        norm, _ = self.step(progress)
+        self.version += 1
+        return Outcome(release=list(members), updates=1, staleness=[0] * len(members),
+                       missed=len(live - members.keys()), stats={"grad_norm": norm},
+                       per_worker={w: 1 for w in members})

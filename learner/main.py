@@ -23,13 +23,14 @@ from a3c.errors import UserError
 from a3c.evaluate import evaluate
 from a3c.keys import server_keys, start_authenticator
 from a3c.metrics import MetricsLogger
-from a3c.models import build_model, spaces_description
+from a3c.models import build_model, signature_extra
 from a3c.params import model_signature
 from a3c.runs import RunDir, atomic_write, config_dict, default_run_dir, write_json
 from a3c.status import plain_line
 from a3c.transport import bind_router
 from envs import env_info
-from learner.a3c import A3CRule
+from learner.base import Rule
+from learner.rules import make_rule
 from learner.server import Counters, LearnerServer
 
 EVAL_SEED_OFFSET = 1_000_000
@@ -59,7 +60,7 @@ class Restored:
     checkpoint: Path
 
 
-def restore(run: RunDir, rule: A3CRule, signature: str) -> Restored:
+def restore(run: RunDir, rule: Rule, signature: str) -> Restored:
     """Load the newest good checkpoint of ``run`` into ``rule``; set damaged ones aside."""
     loaded = load_checkpoint(run.path, log=log)
     if loaded.damaged:
@@ -84,12 +85,10 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
         log(f"WARNING: {opts.bind} is bound without authentication or encryption")
     info = env_info(cfg.env, cfg.env_kwargs)
     target = resolve_target(cfg.target_return, info.reward_threshold)
-    model = build_model(info.observation_space, info.action_space, hidden=cfg.hidden,
-                        lstm=cfg.lstm, lstm_size=cfg.lstm_size)
-    signature = model_signature(model, {"algo": cfg.algo,
-                                        **spaces_description(info.observation_space,
-                                                             info.action_space)})
-    rule = A3CRule(model, cfg)
+    model = build_model(cfg, info.observation_space, info.action_space)
+    signature = model_signature(model, signature_extra(cfg, info.observation_space,
+                                                       info.action_space))
+    rule = make_rule(cfg, model, info.observation_space, info.action_space)
     if opts.resume:
         run = RunDir(Path(opts.resume))
         restored: Restored | None = restore(run, rule, signature)
@@ -127,7 +126,7 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
         ctx.term()
 
 
-def _serve(cfg: TrainConfig, opts: LearnerOptions, run: RunDir, rule: A3CRule,
+def _serve(cfg: TrainConfig, opts: LearnerOptions, run: RunDir, rule: Rule,
            sock: zmq.Socket, endpoint: str, run_id: str, counters: Counters, signature: str,
            target: float | None, max_bytes: int, restored: Restored | None) -> int:
     t0 = time.monotonic()

@@ -20,10 +20,9 @@ import numpy as np
 import zmq
 
 from a3c.config import TrainConfig
-from a3c.metrics import REJECT_COUNTERS, MetricsLogger
+from a3c.metrics import COLUMNS, REJECT_COUNTERS, MetricsLogger
 from a3c.protocol import (
     ERROR,
-    GRADIENTS,
     HEARTBEAT,
     HELLO,
     PARAMS,
@@ -36,11 +35,10 @@ from a3c.protocol import (
     decode,
     error_message,
     parse_stats,
-    require,
 )
 from a3c.runs import RunDir, write_json
 from a3c.transport import recv, send
-from learner.a3c import A3CRule
+from learner.base import Outcome, Rule
 
 DRAIN_LIMIT = 256  # messages handled per poll before replies are flushed
 PERIODIC_S = 0.25
@@ -73,18 +71,20 @@ class Counters:
     updates: int = 0
     episodes: int = 0
     dropped_stale: int = 0
+    sync_missed: int = 0
     train_wall_s: float = 0.0
     rejected: Counter[str] = field(default_factory=Counter)  # by reason
 
     def state_dict(self) -> dict[str, Any]:
         return {"env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
-                "dropped_stale": self.dropped_stale, "train_wall_s": self.train_wall_s,
-                "rejected": dict(self.rejected)}
+                "dropped_stale": self.dropped_stale, "sync_missed": self.sync_missed,
+                "train_wall_s": self.train_wall_s, "rejected": dict(self.rejected)}
 
     @classmethod
     def from_state(cls, state: dict[str, Any]) -> Counters:
         return cls(env_steps=int(state["env_steps"]), updates=int(state["updates"]),
                    episodes=int(state["episodes"]), dropped_stale=int(state["dropped_stale"]),
+                   sync_missed=int(state.get("sync_missed", 0)),
                    train_wall_s=float(state["train_wall_s"]),
                    rejected=Counter({str(k): int(v) for k, v in state["rejected"].items()}))
 
@@ -100,7 +100,6 @@ class Interval:
     lengths: list[int] = field(default_factory=list)
     losses: dict[str, list[float]] = field(default_factory=dict)
     staleness: list[int] = field(default_factory=list)
-    grad_norms: list[float] = field(default_factory=list)
     bytes_in: int = 0
     bytes_out: int = 0
     wait_s: float = 0.0
@@ -110,7 +109,7 @@ class Interval:
 class LearnerServer:
     """Serves one run on a bound ROUTER until a stop rule fires or ``request_stop``."""
 
-    def __init__(self, *, cfg: TrainConfig, sock: zmq.Socket, rule: A3CRule, run: RunDir,
+    def __init__(self, *, cfg: TrainConfig, sock: zmq.Socket, rule: Rule, run: RunDir,
                  metrics: MetricsLogger | None, run_id: str, signature: str,
                  target: float | None, endpoint: str, max_bytes: int,
                  counters: Counters | None = None, max_workers: int = 1024,
@@ -133,7 +132,8 @@ class LearnerServer:
         self.next_slot = 0
         self.recent: deque[float] = deque(maxlen=cfg.target_window)
         self.stop_reason: str | None = None
-        self.replies: dict[bytes, int] = {}
+        self.waiting: dict[bytes, int] = {}  # worker -> seq of its unanswered payload
+        self.replies: dict[bytes, int] = {}  # answers due at the next flush
         self.start = time.monotonic()
         self.wall0 = self.counters.train_wall_s
         self.interval = Interval(self.start, self.counters.env_steps, self.counters.updates)
@@ -200,8 +200,8 @@ class LearnerServer:
             self.on_hello(identity, msg)
             return
         entry = self.known(identity, msg)
-        if msg.kind == GRADIENTS:
-            self.on_gradients(identity, entry, msg)
+        if msg.kind == self.rule.payload:
+            self.on_payload(identity, entry, msg)
         elif msg.kind == HEARTBEAT:
             entry.last_seen = time.monotonic()
         elif msg.kind == STATS:
@@ -268,28 +268,42 @@ class LearnerServer:
                                      version=self.rule.version, body=body,
                                      tensors={"params": self.rule.params()}), copy=True)
 
-    def on_gradients(self, identity: bytes, entry: WorkerEntry, msg: Message) -> None:
-        require(msg, {"grad": (self.rule.numel,)}, {"grad": "float32"})
+    def on_payload(self, identity: bytes, entry: WorkerEntry, msg: Message) -> None:
+        """Gradients, a rollout or transitions: validated in full, then given to the rule."""
+        self.rule.check(msg)
         stats = parse_stats(msg.body)
         self.record(entry, stats)
-        progress = self.counters.env_steps / self.cfg.total_steps
-        result = self.rule.apply(msg.tensors["grad"], msg.version, progress)
-        self.interval.staleness.append(result.staleness)
-        if result.applied:
-            self.counters.updates += 1
-            entry.updates += 1
-            self.interval.grad_norms.append(result.grad_norm)
-            for k, v in stats.losses.items():
-                self.interval.losses.setdefault(k, []).append(v)
-        else:
-            self.counters.dropped_stale += 1
+        for k, v in stats.losses.items():
+            self.interval.losses.setdefault(k, []).append(v)
         entry.state = "training"
-        self.replies[identity] = msg.seq
+        self.waiting[identity] = msg.seq
+        self.apply(self.rule.submit(identity, msg, self.progress(), set(self.workers)))
+
+    def progress(self) -> float:
+        return self.counters.env_steps / self.cfg.total_steps
+
+    def apply(self, outcome: Outcome) -> None:
+        """Count what the rule did, queue replies to the workers it released."""
+        self.counters.updates += outcome.updates
+        self.counters.dropped_stale += outcome.dropped
+        self.counters.sync_missed += outcome.missed
+        self.interval.staleness.extend(outcome.staleness)
+        for k, v in outcome.stats.items():
+            self.interval.losses.setdefault(k, []).append(v)
+        for identity, n in outcome.per_worker.items():
+            entry = self.workers.get(identity)
+            if entry is not None:
+                entry.updates += n
+        for identity in outcome.release:
+            seq = self.waiting.pop(identity, None)
+            if seq is not None:
+                self.replies[identity] = seq
         every = self.cfg.checkpoint_every_updates
         if every and self.checkpoint_hook is not None and self.counters.updates >= (
                 self.last_checkpoint_updates + every):
             self.save_checkpoint()
-        self.check_stop_rules()
+        if outcome.updates or outcome.release:
+            self.check_stop_rules()
 
     def record(self, entry: WorkerEntry, stats: Stats) -> None:
         """Count a worker's env steps and finished episodes."""
@@ -308,17 +322,24 @@ class LearnerServer:
                 self.metrics.episode(ret, length, self.counters.env_steps)
 
     def flush_replies(self) -> None:
-        """Send the newest parameters to every worker whose gradient was just handled."""
+        """Answer every released worker: the newest parameters if its copy is older, else an
+        acknowledgement carrying the version (and the run's env steps, for schedules)."""
         if not self.replies:
             return
-        snapshot = np.frombuffer(self.rule.params().tobytes(), dtype=np.float32)
+        version = self.rule.version
+        snapshot: np.ndarray | None = None
+        body = {"env_steps": self.counters.env_steps}
         for identity, seq in self.replies.items():
             entry = self.workers.get(identity)
+            tensors = {}
+            if entry is None or entry.version < version:
+                if snapshot is None:  # one copy, shared by every reply of this flush
+                    snapshot = np.frombuffer(self.rule.params().tobytes(), dtype=np.float32)
+                tensors = {"params": snapshot}
             if entry is not None:
-                entry.version = self.rule.version
-            self._send(identity, Message(PARAMS, run_id=self.run_id, seq=seq,
-                                         version=self.rule.version,
-                                         tensors={"params": snapshot}))
+                entry.version = version
+            self._send(identity, Message(PARAMS, run_id=self.run_id, seq=seq, version=version,
+                                         body=body, tensors=tensors))
         self.replies.clear()
 
     def _send(self, identity: bytes, msg: Message, copy: bool = False) -> None:
@@ -345,9 +366,12 @@ class LearnerServer:
 
     def periodic(self, now: float) -> None:
         self.last_periodic = now
+        self.apply(self.rule.tick(now, set(self.workers), self.progress()))
+        self.flush_replies()
         self.check_stop_rules()
         for identity, entry in list(self.workers.items()):
-            if now - entry.last_seen > self.cfg.heartbeat_timeout:
+            # a worker held at a synchronous step is waiting for us, not silent
+            if identity not in self.waiting and now - entry.last_seen > self.cfg.heartbeat_timeout:
                 del self.workers[identity]
                 self.log(f"forgot worker {entry.name} (silent for "
                          f"{now - entry.last_seen:.1f}s; {len(self.workers)} live)")
@@ -383,9 +407,9 @@ class LearnerServer:
             "charts/updates_per_s": ups,
             "charts/learning_rate": self.rule.learning_rate(
                 self.counters.env_steps / self.cfg.total_steps),
-            "losses/grad_norm": _mean(iv.grad_norms),
             "transport/staleness": _mean(iv.staleness),
             "transport/dropped_stale": float(self.counters.dropped_stale),
+            "transport/sync_missed": float(self.counters.sync_missed),
             "transport/rejected": float(sum(self.rejected.values())),
             **{f"transport/rejected_{r}": float(self.rejected[r]) for r in REJECT_COUNTERS},
 
@@ -396,8 +420,9 @@ class LearnerServer:
             else None,
             "transport/worker_wait_frac": iv.wait_s / (dt * live) if live else None,
         }
-        for k in ("policy_loss", "value_loss", "entropy"):
-            values[f"losses/{k}"] = _mean(iv.losses.get(k, []))
+        for k, v in iv.losses.items():
+            if f"losses/{k}" in COLUMNS:
+                values[f"losses/{k}"] = _mean(v)
         if self.metrics is not None:
             self.metrics.row(self.wall_s(), self.counters.env_steps, self.counters.updates,
                              values)

@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from a3c.config import TrainConfig
-from a3c.models import build_model
-from learner.a3c import A3CRule, clip_grad_norm
+from a3c.models import actor_critic
+from learner.a3c import A3CRule
+from learner.base import clip_grad_norm
 from learner.optim import Adam, SharedRMSProp
 
 OBS = gym.spaces.Box(-1, 1, (4,), np.float32)
@@ -19,7 +20,7 @@ ACT = gym.spaces.Discrete(2)
 def make_rule(**cfg) -> A3CRule:
     torch.manual_seed(0)
     c = TrainConfig(hidden=[8], **cfg)
-    return A3CRule(build_model(OBS, ACT, hidden=[8], lstm=False, lstm_size=1), c)
+    return A3CRule(actor_critic(OBS, ACT, hidden=[8], lstm=False, lstm_size=1), c)
 
 
 def test_rmsprop_step_matches_the_paper_formula():

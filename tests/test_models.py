@@ -9,7 +9,7 @@ import torch
 from gymnasium.vector import AutoresetMode
 
 from a3c.config import TrainConfig
-from a3c.models import build_model
+from a3c.models import actor_critic
 from a3c.params import FlatParams, model_signature
 from a3c.stepper import Stepper
 from tests.conftest import CountEnv
@@ -23,7 +23,7 @@ ACT = gym.spaces.Discrete(3)
 @pytest.mark.parametrize("lstm", [False, True])
 def test_unroll_equals_step_loop_with_random_episode_ends(lstm):
     torch.manual_seed(0)
-    model = build_model(BOX, ACT, hidden=[16], lstm=lstm, lstm_size=8)
+    model = actor_critic(BOX, ACT, hidden=[16], lstm=lstm, lstm_size=8)
     t_len, n = 7, 4
     obs = torch.randn(t_len, n, 5)
     keep = (torch.rand(t_len, n) > 0.3).float()
@@ -46,8 +46,8 @@ def test_unroll_equals_step_loop_with_random_episode_ends(lstm):
 
 def test_flat_params_keep_views_through_backward_and_match_plain_grads():
     torch.manual_seed(1)
-    model = build_model(BOX, ACT, hidden=[8, 8], lstm=True, lstm_size=4)
-    twin = build_model(BOX, ACT, hidden=[8, 8], lstm=True, lstm_size=4)
+    model = actor_critic(BOX, ACT, hidden=[8, 8], lstm=True, lstm_size=4)
+    twin = actor_critic(BOX, ACT, hidden=[8, 8], lstm=True, lstm_size=4)
     twin.load_state_dict(model.state_dict())
     flat = FlatParams(model)
     obs = torch.randn(3, 2, 5)
@@ -68,9 +68,9 @@ def test_flat_params_keep_views_through_backward_and_match_plain_grads():
 
 
 def test_signature_names_the_architecture():
-    a = build_model(BOX, ACT, hidden=[8], lstm=False, lstm_size=4)
-    b = build_model(BOX, ACT, hidden=[8], lstm=False, lstm_size=4)
-    c = build_model(BOX, ACT, hidden=[9], lstm=False, lstm_size=4)
+    a = actor_critic(BOX, ACT, hidden=[8], lstm=False, lstm_size=4)
+    b = actor_critic(BOX, ACT, hidden=[8], lstm=False, lstm_size=4)
+    c = actor_critic(BOX, ACT, hidden=[9], lstm=False, lstm_size=4)
     assert model_signature(a) == model_signature(b) != model_signature(c)
 
 
@@ -83,7 +83,7 @@ def count_venv():
 
 def test_lstm_state_kept_through_reset_step_then_zeroed():
     torch.manual_seed(2)
-    model = build_model(count_venv().single_observation_space, ACT, hidden=[8], lstm=True,
+    model = actor_critic(count_venv().single_observation_space, ACT, hidden=[8], lstm=True,
                         lstm_size=6)
     stepper = Stepper(count_venv(), model, seed=0)
     states = []
@@ -108,7 +108,7 @@ def test_lstm_state_kept_through_reset_step_then_zeroed():
 def test_rollout_bootstraps_from_final_observation_and_masks_reset_steps():
     torch.manual_seed(3)
     venv = count_venv()
-    model = build_model(venv.single_observation_space, ACT, hidden=[8], lstm=True, lstm_size=6)
+    model = actor_critic(venv.single_observation_space, ACT, hidden=[8], lstm=True, lstm_size=6)
     stepper = Stepper(venv, model, seed=0)
     ro = RolloutCollector(stepper, 6).collect()
     # env 1 is truncated at step 3: the stored obs of step 4 is its final observation (4.5),
@@ -127,7 +127,7 @@ def test_a3c_gradient_is_the_gradient_of_the_loss():
     torch.manual_seed(4)
     venv = count_venv()
     cfg = TrainConfig(hidden=[8], t_max=5)
-    model = build_model(venv.single_observation_space, ACT, hidden=[8], lstm=False, lstm_size=1)
+    model = actor_critic(venv.single_observation_space, ACT, hidden=[8], lstm=False, lstm_size=1)
     flat = FlatParams(model)
     ro = RolloutCollector(Stepper(venv, model, seed=0), 5).collect()
     tensors, stats = A3CGradients(model, flat, cfg).build(ro)

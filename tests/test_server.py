@@ -12,7 +12,7 @@ import zmq
 
 from a3c import protocol as P
 from a3c.config import TrainConfig
-from a3c.models import build_model, spaces_description
+from a3c.models import build_model, signature_extra
 from a3c.params import model_signature
 from a3c.protocol import Message, decode, encode
 from a3c.runs import RunDir
@@ -29,10 +29,8 @@ def server(tmp_path, port):
     cfg = TrainConfig(env="CartPole-v1", hidden=[16], envs_per_worker=2, t_max=4,
                       total_steps=10**9, target_return=None, heartbeat_timeout=30.0)
     info = env_info(cfg.env)
-    model = build_model(info.observation_space, info.action_space, hidden=cfg.hidden,
-                        lstm=False, lstm_size=1)
-    sig = model_signature(model, {"algo": "a3c", **spaces_description(info.observation_space,
-                                                                        info.action_space)})
+    model = build_model(cfg, info.observation_space, info.action_space)
+    sig = model_signature(model, signature_extra(cfg, info.observation_space, info.action_space))
     rule = A3CRule(model, cfg)
     run = RunDir(tmp_path / "run")
     run.create({})
@@ -98,17 +96,16 @@ def test_welcome_carries_config_and_parameters_and_sync_makes_them_equal(server,
     try:
         np.testing.assert_array_equal(session.flat.numpy(), server.rule.params())
         # one real gradient: the learner steps, replies with new parameters, the worker syncs
-        ro = session.collector.collect()
-        tensors, losses = session.builder.build(ro)
+        tensors, losses, steps = session.agent.produce(None)
         before = server.rule.params().copy()
         worker.send(Message(P.GRADIENTS, run_id="run-1", version=0, tensors=tensors,
-                            body=P.Stats(steps=ro.steps, losses=losses).to_body()))
+                            body=P.Stats(steps=steps, losses=losses).to_body()))
         reply = worker.recv()
         assert reply.kind == P.PARAMS and reply.version == 1 and reply.seq == worker.seq
         assert not np.array_equal(server.rule.params(), before)
         session.load(reply)
         np.testing.assert_array_equal(session.flat.numpy(), server.rule.params())
-        assert server.counters.env_steps == ro.steps and server.counters.updates == 1
+        assert server.counters.env_steps == steps and server.counters.updates == 1
     finally:
         session.close()
 

@@ -6,6 +6,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from a3c.models import State
 from a3c.stepper import Stepper, sample_actions
@@ -25,21 +26,23 @@ class Rollout:
     mask: np.ndarray  # [T, N] float32: 1 for real transitions, 0 for reset steps
     state0: State  # LSTM state input to step 0 (detached)
     steps: int  # real transitions in this rollout
+    logp: np.ndarray  # [T, N] float32: log pi(a|s) of the behaviour policy (PPO)
 
 
 class RolloutCollector:
     """Fills preallocated buffers from a Stepper, ``t_max`` steps at a time."""
 
-    def __init__(self, stepper: Stepper, t_max: int):
+    def __init__(self, stepper: Stepper, t_max: int, record_logp: bool = False):
         self.stepper = stepper
         self.t_max = t_max
+        self.record_logp = record_logp  # PPO needs the behaviour log-probabilities
         n = stepper.n
         obs = np.asarray(stepper.obs)
         self.obs = np.zeros((t_max, *obs.shape), dtype=obs.dtype)
         self.actions = np.zeros((t_max, n), dtype=np.int64)
         shape = (t_max, n)
-        self.rewards, self.values, self.next_values, self.terminated, self.dones, self.mask = (
-            np.zeros(shape, dtype=np.float32) for _ in range(6))
+        (self.rewards, self.values, self.next_values, self.terminated, self.dones, self.mask,
+         self.logp) = (np.zeros(shape, dtype=np.float32) for _ in range(7))
 
     def collect(self, tick: Callable[[], None] | None = None) -> Rollout:
         """One rollout; ``tick`` runs after every step (heartbeats during long rollouts)."""
@@ -50,6 +53,9 @@ class RolloutCollector:
             actions = sample_actions(logits)
             self.obs[t] = s.obs
             self.actions[t] = actions
+            if self.record_logp:
+                self.logp[t] = torch.log_softmax(logits, -1).gather(
+                    -1, torch.from_numpy(actions)[:, None]).squeeze(-1).numpy()
             self.values[t] = value.numpy()
             tr = s.advance(actions, next_state)
             self.rewards[t] = tr.reward
@@ -64,4 +70,5 @@ class RolloutCollector:
         self.next_values[:-1] = self.values[1:]
         self.next_values[-1] = last_value.numpy()
         return Rollout(self.obs, self.actions, self.rewards, self.values, self.next_values,
-                       self.terminated, self.dones, self.mask, state0, int(self.mask.sum()))
+                       self.terminated, self.dones, self.mask, state0, int(self.mask.sum()),
+                       self.logp)

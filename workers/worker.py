@@ -20,11 +20,10 @@ import torch
 from a3c.config import TrainConfig, WorkerOptions, to_argv, train_config_from_dict
 from a3c.errors import UserError
 from a3c.keys import client_keys
-from a3c.models import build_model, spaces_description
+from a3c.models import build_model, signature_extra
 from a3c.params import FlatParams, model_signature
 from a3c.protocol import (
     ERROR,
-    GRADIENTS,
     HEARTBEAT,
     HELLO,
     PARAMS,
@@ -37,9 +36,8 @@ from a3c.protocol import (
 )
 from a3c.stepper import Stepper
 from envs import make_vec_env
-from workers.a3c import A3CGradients
+from workers.agents import make_agent
 from workers.client import LearnerClient
-from workers.rollout import RolloutCollector
 
 SEED_STRIDE = 1009
 MAX_BYTES = 1 << 30  # what a worker accepts from its learner (parameters can be large)
@@ -65,17 +63,14 @@ class Session:
         cfg = self.cfg
         self.venv = make_vec_env(cfg.env, cfg.envs_per_worker, cfg.env_kwargs)
         obs_space, act_space = self.venv.single_observation_space, self.venv.single_action_space
-        self.model = build_model(obs_space, act_space, hidden=cfg.hidden, lstm=cfg.lstm,
-                                 lstm_size=cfg.lstm_size)
+        self.model = build_model(cfg, obs_space, act_space)
         self.flat = FlatParams(self.model)
-        self.signature = model_signature(self.model, {"algo": cfg.algo,
-                                                      **spaces_description(obs_space, act_space)})
+        self.signature = model_signature(self.model, signature_extra(cfg, obs_space, act_space))
         if self.signature != body.get("signature"):
             raise UserError(f"this worker builds model {self.signature} but the learner has "
                             f"{body.get('signature')}: are both running the same version?")
         self.stepper = Stepper(self.venv, self.model, seed)
-        self.collector = RolloutCollector(self.stepper, cfg.t_max)
-        self.builder = A3CGradients(self.model, self.flat, cfg)
+        self.agent = make_agent(cfg, self.stepper, self.flat, self.slot, seed)
         self.version = 0
         self.load(welcome)
 
@@ -84,10 +79,15 @@ class Session:
                 and welcome.body.get("signature") == self.signature)
 
     def load(self, msg: Message) -> None:
-        """Take the parameters (and their version) from a welcome or params message."""
-        require(msg, {"params": (self.flat.numel,)}, {"params": "float32"})
-        self.flat.load(msg.tensors["params"])
+        """Take the parameters (and their version) from a welcome or params message; a params
+        message without them acknowledges that ours are current."""
+        if msg.tensors or msg.kind != PARAMS:
+            require(msg, {"params": (self.flat.numel,)}, {"params": "float32"})
+            self.flat.load(msg.tensors["params"])
         self.version = msg.version
+        steps = msg.body.get("env_steps")
+        if isinstance(steps, int):
+            self.agent.on_env_steps(steps)
 
     def close(self) -> None:
         self.venv.close()
@@ -166,11 +166,14 @@ class Worker:
                             f"{self.opts.give_up_after:.0f}s; giving up")
 
     def train(self) -> str:
-        """Rollouts and gradients until stop ('stop') or a new handshake is needed ('hello')."""
+        """Payloads until stop ('stop') or a new handshake is needed ('hello')."""
         s = self.session
         assert s is not None
         client = self.client
         interval = s.cfg.heartbeat_interval
+        agent = s.agent
+        # a synchronous step may hold our answer up to --sync-timeout
+        timeout = self.opts.request_timeout + (0.0 if agent.pipelined else s.cfg.sync_timeout)
 
         def tick() -> None:
             if time.monotonic() - client.last_send > interval:
@@ -181,22 +184,26 @@ class Worker:
         pending: int | None = None
         while True:
             version = s.version
-            ro = s.collector.collect(tick)
-            tensors, losses = s.builder.build(ro)
-            # The previous gradient's reply has usually arrived while this rollout ran: the
-            # wire's round trip overlaps computation, at the price of one version of lag.
+            tensors, losses, steps = agent.produce(tick)
+            # Pipelined, the previous payload's reply has usually arrived while this one was
+            # computed: the wire's round trip overlaps computation, for one version of lag.
             if pending is not None:
-                outcome = self.on_reply(client.wait(pending))
+                outcome = self.on_reply(client.wait(pending, timeout))
                 if outcome is not None:
                     return outcome
             now = time.monotonic()
-            stats = Stats(steps=ro.steps, episodes=s.stepper.take_finished(),
-                          sps=ro.steps / max(now - t_last, 1e-9),
+            stats = Stats(steps=steps, episodes=s.stepper.take_finished(),
+                          sps=steps / max(now - t_last, 1e-9),
                           wait_s=client.wait_s - wait0, losses=losses)
             t_last, wait0 = now, client.wait_s
-            # copy: the next rollout's backward pass rewrites the gradient buffer.
-            pending = client.send(Message(GRADIENTS, version=version, body=stats.to_body(),
-                                          tensors=tensors), copy=True)
+            # Pipelined, the next payload rewrites these buffers before the reply: copy them.
+            pending = client.send(Message(agent.kind, version=version, body=stats.to_body(),
+                                          tensors=tensors), copy=agent.pipelined)
+            if not agent.pipelined:
+                outcome = self.on_reply(client.wait(pending, timeout))
+                pending = None
+                if outcome is not None:
+                    return outcome
 
     def on_reply(self, reply: Message | None) -> str | None:
         """Act on the learner's answer to a payload: None to go on, or 'stop' / 'hello'."""

@@ -1,0 +1,124 @@
+"""What every update rule offers the learner's socket loop, and the pieces rules share.
+
+A rule receives validated payloads (``submit``) and the passage of time (``tick``), and says
+in an ``Outcome`` which workers' requests are answered now: an asynchronous rule answers the
+sender at once, a synchronous one holds every worker at version v until the step that makes
+v+1. Rules never touch sockets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from a3c.config import TrainConfig
+from a3c.models import Model
+from a3c.params import FlatParams
+from a3c.protocol import Message
+from learner.optim import make_optimizer
+
+
+@dataclass
+class Outcome:
+    """What handling a payload (or a tick) did."""
+
+    release: list[bytes] = field(default_factory=list)  # workers to answer with parameters
+    updates: int = 0  # optimizer steps (or table updates) taken
+    dropped: int = 0  # payloads judged too stale to use
+    missed: int = 0  # live workers a synchronous step went on without
+    staleness: list[int] = field(default_factory=list)
+    stats: dict[str, float] = field(default_factory=dict)  # loss terms computed on the learner
+    per_worker: dict[bytes, int] = field(default_factory=dict)  # updates credited per worker
+
+
+class Rule:
+    """Base of the update rules: the model, its flat parameters, optimizer and version."""
+
+    payload = ""  # the message kind workers send under this rule
+
+    def __init__(self, model: Model, cfg: TrainConfig):
+        self.model = model
+        self.cfg = cfg
+        self.flat = FlatParams(model)
+        self.optimizer = make_optimizer(cfg.optimizer, self.flat.numel, rms_alpha=cfg.rms_alpha,
+                                        rms_eps=cfg.rms_eps, adam_eps=cfg.adam_eps)
+        self.version = 0
+
+    @property
+    def numel(self) -> int:
+        return self.flat.numel
+
+    def params(self) -> np.ndarray:
+        """The parameters workers should act with now (a view: copy before keeping it)."""
+        return self.flat.numpy()
+
+    def learning_rate(self, progress: float) -> float:
+        """Linear annealing to 0 over the step budget (``progress`` in [0, 1])."""
+        if not self.cfg.lr_anneal:
+            return self.cfg.lr
+        return self.cfg.lr * max(0.0, 1.0 - progress)
+
+    def check(self, msg: Message) -> None:
+        """Raise ProtocolError unless ``msg`` carries this rule's payload with the right shapes."""
+        raise NotImplementedError
+
+    def submit(self, worker: bytes, msg: Message, progress: float,
+               live: set[bytes]) -> Outcome:
+        raise NotImplementedError
+
+    def tick(self, now: float, live: set[bytes], progress: float) -> Outcome:
+        """Time passes (synchronous rules go on without late workers)."""
+        return Outcome()
+
+    def step(self, progress: float) -> tuple[float, float]:
+        """Clip the gradient in the flat buffer and take one optimizer step; (norm, lr)."""
+        norm = clip_grad_norm(self.flat.grad, self.cfg.max_grad_norm)
+        lr = self.learning_rate(progress)
+        with torch.no_grad():  # the flat buffer is every parameter: one step moves them all
+            self.optimizer.step(self.flat.data, self.flat.grad, lr)
+        return norm, lr
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "version": self.version}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.version = int(state["version"])
+
+
+def clip_grad_norm(grad: torch.Tensor, max_norm: float) -> float:
+    """Scale ``grad`` in place to at most ``max_norm`` (0: no clipping); the norm before."""
+    norm = float(torch.linalg.vector_norm(grad))
+    if max_norm > 0 and norm > max_norm:
+        grad.mul_(max_norm / (norm + 1e-6))
+    return norm
+
+
+class Barrier:
+    """One payload per live worker at the current version, or whoever came by a deadline."""
+
+    def __init__(self, timeout: float):
+        self.timeout = timeout
+        self.members: dict[bytes, Any] = {}
+        self.opened: float | None = None
+
+    def add(self, worker: bytes, item: Any, now: float) -> None:
+        if not self.members:
+            self.opened = now
+        self.members[worker] = item
+
+    def due(self, live: set[bytes], now: float) -> bool:
+        """Every live worker is in, or the first arrival waited ``timeout`` seconds."""
+        if not self.members:
+            return False
+        assert self.opened is not None
+        return live <= self.members.keys() or now - self.opened >= self.timeout
+
+    def take(self) -> dict[bytes, Any]:
+        members, self.members, self.opened = self.members, {}, None
+        return members

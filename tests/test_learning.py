@@ -1,0 +1,46 @@
+"""Every algorithm learns on the one transport (2 workers, real processes, seeded budgets).
+
+The budgets are several times what these runs typically need (see the figures in each test);
+asynchrony means a seed does not fix the interleaving, so they leave room for it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import cli, free_port
+
+pytestmark = pytest.mark.slow
+
+
+def launch(tmp_path: Path, *args: str) -> dict:
+    run_dir = tmp_path / "run"
+    proc = cli("launch", "--workers", "2", "--plain", "--run-dir", str(run_dir), "--bind",
+               f"tcp://127.0.0.1:{free_port()}", *args, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("algo,budget", [
+    ("a2c", 1_000_000),  # about 150k steps, 3 s
+    ("ppo", 300_000),  # about 30k steps, 5 s
+    ("dqn", 200_000),  # about 20k steps, 8 s
+])
+def test_cartpole_reaches_195(tmp_path, algo, budget):
+    s = launch(tmp_path, "--algo", algo, "--seed", "11", "--target-return", "195",
+               "--total-steps", str(budget), "--time-limit", "200")
+    assert s["solved"] and s["return_window"] >= 195, s
+    assert s["algo"] == algo and s["env_steps"] <= budget + 10_000
+
+
+def test_qlearn_solves_slippery_frozenlake_greedily(tmp_path):
+    s = launch(tmp_path, "--algo", "qlearn", "--env", "FrozenLake-v1", "--seed", "5",
+               "--target-return", "none", "--eval-episodes", "1000")
+    assert s["eval_episodes"] == 1000
+    assert s["eval_return_mean"] >= 0.7, s  # the greedy success rate over 1000 episodes
+    proc = cli("eval", "--checkpoint", str(tmp_path / "run"), "--episodes", "100",
+               "--show-table", check=True)
+    assert "greedy policy" in proc.stdout and "G" in proc.stdout

@@ -1,0 +1,145 @@
+"""The worker half of each algorithm: how it acts and what payload it sends.
+
+    a3c, a2c   sample from the policy; send the gradient of the actor-critic loss
+    ppo        sample from the policy; send the rollout (with behaviour log-probabilities)
+    dqn        epsilon-greedy on action values; send transitions
+    qlearn     epsilon-greedy on the table; send transitions
+
+``pipelined`` agents compute their next payload while the learner answers the previous one
+(one version of lag); synchronous ones (a2c, synchronous ppo) wait for the step they belong
+to before acting again.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from a3c.config import TrainConfig
+from a3c.params import FlatParams
+from a3c.protocol import GRADIENTS, ROLLOUT, TRANSITIONS
+from a3c.stepper import Stepper, epsilon_greedy
+from workers.a3c import A3CGradients
+from workers.rollout import RolloutCollector
+
+Tick = Callable[[], None] | None
+Payload = tuple[dict[str, np.ndarray], dict[str, float], int]  # tensors, stats, real steps
+
+
+class GradientAgent:
+    """a3c and a2c."""
+
+    kind = GRADIENTS
+
+    def __init__(self, cfg: TrainConfig, stepper: Stepper, flat: FlatParams):
+        self.pipelined = cfg.algo == "a3c"
+        self.collector = RolloutCollector(stepper, cfg.t_max)
+        self.builder = A3CGradients(stepper.model, flat, cfg)  # type: ignore[arg-type]
+
+    def produce(self, tick: Tick) -> Payload:
+        ro = self.collector.collect(tick)
+        tensors, losses = self.builder.build(ro)
+        return tensors, losses, ro.steps
+
+    def on_env_steps(self, env_steps: int) -> None:
+        pass
+
+
+class RolloutAgent:
+    """ppo: the learner computes advantages and runs the epochs."""
+
+    kind = ROLLOUT
+
+    def __init__(self, cfg: TrainConfig, stepper: Stepper):
+        self.pipelined = cfg.asynchronous
+        self.collector = RolloutCollector(stepper, cfg.t_max, record_logp=True)
+
+    def produce(self, tick: Tick) -> Payload:
+        ro = self.collector.collect(tick)
+        tensors = {"obs": ro.obs, "actions": ro.actions, "logp": ro.logp, "values": ro.values,
+                   "rewards": ro.rewards, "terminated": ro.terminated, "dones": ro.dones,
+                   "mask": ro.mask, "last_value": ro.next_values[-1]}
+        if ro.state0 is not None:
+            tensors["h0"], tensors["c0"] = ro.state0[0].numpy(), ro.state0[1].numpy()
+        return tensors, {}, ro.steps
+
+    def on_env_steps(self, env_steps: int) -> None:
+        pass
+
+
+APEX_BASE, APEX_ALPHA, APEX_SLOTS = 0.4, 7.0, 8
+
+
+class TransitionAgent:
+    """dqn and qlearn: epsilon-greedy acting, transitions as the learner's replay stores them
+    (see learner.replay: T+1 observations per env, episode starts, T transitions)."""
+
+    kind = TRANSITIONS
+    pipelined = True
+
+    def __init__(self, cfg: TrainConfig, stepper: Stepper, slot: int, seed: int):
+        self.cfg = cfg
+        self.stepper = stepper
+        self.rng = np.random.default_rng(seed)
+        self.apex_eps = (APEX_BASE ** (1 + APEX_ALPHA * (slot % APEX_SLOTS) / (APEX_SLOTS - 1))
+                         if cfg.apex_eps else None)
+        self.env_steps = 0  # the run's, from the learner's last reply, plus ours since
+        t, n = cfg.t_max, stepper.n
+        obs = np.asarray(stepper.obs)
+        self.obs = np.zeros((t + 1, *obs.shape), dtype=obs.dtype)
+        self.first = np.zeros((t + 1, n), dtype=bool)
+        self.actions = np.zeros((t, n), dtype=np.int64)
+        self.rewards, self.terminated, self.dones, self.mask = (
+            np.zeros((t, n), dtype=np.float32) for _ in range(4))
+        self.first_now = np.ones(n, dtype=bool)  # the current observations start episodes
+
+    def epsilon(self) -> float:
+        if self.apex_eps is not None:
+            return self.apex_eps
+        cfg = self.cfg
+        frac = min(1.0, self.env_steps / (cfg.eps_fraction * cfg.total_steps))
+        return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
+
+    def produce(self, tick: Tick) -> Payload:
+        s = self.stepper
+        eps = self.epsilon()
+        self.obs[0] = s.obs
+        self.first[0] = self.first_now
+        for t in range(self.cfg.t_max):
+            q, _, next_state = s.policy()
+            actions = epsilon_greedy(q, eps, self.rng)
+            tr = s.advance(actions, next_state)
+            self.actions[t] = actions
+            self.rewards[t] = tr.reward
+            self.terminated[t] = tr.terminated
+            self.dones[t] = tr.done
+            self.mask[t] = tr.valid
+            self.obs[t + 1] = s.obs
+            self.first[t + 1] = ~tr.valid  # after a reset step comes an episode's first obs
+            if tick is not None:
+                tick()
+        self.first_now = self.first[-1].copy()
+        steps = int(self.mask.sum())
+        self.env_steps += steps
+        tensors = {"obs": self.obs, "first": self.first, "actions": self.actions,
+                   "rewards": self.rewards, "terminated": self.terminated, "dones": self.dones,
+                   "mask": self.mask}
+        return tensors, {"epsilon": eps}, steps
+
+    def on_env_steps(self, env_steps: int) -> None:
+        self.env_steps = max(self.env_steps, env_steps)
+
+
+def make_agent(cfg: TrainConfig, stepper: Stepper, flat: FlatParams, slot: int,
+               seed: int) -> Any:
+    """The worker half of ``cfg.algo``."""
+    match cfg.algo:
+        case "a3c" | "a2c":
+            return GradientAgent(cfg, stepper, flat)
+        case "ppo":
+            return RolloutAgent(cfg, stepper)
+        case "dqn" | "qlearn":
+            return TransitionAgent(cfg, stepper, slot, seed)
+    raise ValueError(f"unknown algorithm {cfg.algo!r}")
