@@ -188,6 +188,7 @@ def _serve(cfg: TrainConfig, opts: LearnerOptions, run: RunDir, rule: Rule,
         "eval_episodes": len(returns),
         "checkpoint": str(ckpt), "tensorboard_logdir": str(run.path),
         "dropped_stale": server.counters.dropped_stale,
+        "sync_missed": server.counters.sync_missed,
         "rejected": dict(server.rejected),
         "resumed_from": str(restored.checkpoint) if restored is not None else None,
     }

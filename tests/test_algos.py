@@ -212,3 +212,42 @@ def test_async_ppo_drops_rollouts_beyond_the_policy_lag():
         out = rule.submit(b"w", Message(ROLLOUT, version=version, tensors=tensors), 0.0, {b"w"})
         assert out.release == [b"w"]
         assert (out.updates, out.dropped) == ((1, 0) if used else (0, 1))
+
+
+def test_dqn_checkpoint_restores_target_published_params_and_replay():
+    from learner.dqn import DQNRule
+    from workers.agents import TransitionAgent
+
+    cfg = TrainConfig(algo="dqn", hidden=[8], t_max=8, learning_starts=10, batch_size=8,
+                      replay_ratio=4.0, param_interval=2, target_update=3,
+                      checkpoint_replay=True, buffer_size=500)
+    space, act = venv().single_observation_space, gym.spaces.Discrete(2)
+    torch.manual_seed(0)
+    a = DQNRule(build_model(cfg, space, act), cfg, space, 2)
+    agent = TransitionAgent(cfg, Stepper(venv(3), build_model(cfg, space, act), 0), 0, 0)
+    for _ in range(5):
+        tensors, _, _ = agent.produce(None)
+        msg = Message("transitions", tensors={k: v.copy() for k, v in tensors.items()})
+        a.check(msg)
+        a.submit(b"w", msg, 0.1, {b"w"})
+    assert a.learner_steps > 0 and a.version == a.learner_steps // 2
+    import io
+
+    buf = io.BytesIO()
+    torch.save(a.state_dict(), buf)
+    state = torch.load(io.BytesIO(buf.getvalue()), weights_only=True)
+    b = DQNRule(build_model(cfg, space, act), cfg, space, 2)
+    b.load_state_dict(state)
+    assert len(b.replay) == len(a.replay) and b.version == a.version
+    np.testing.assert_array_equal(b.params(), a.params())
+    for pa, pb in zip(a.target.parameters(), b.target.parameters(), strict=True):
+        torch.testing.assert_close(pa, pb)
+    # the restored rule learns from where the other one was
+    tensors, _, _ = agent.produce(None)
+    msg = Message("transitions", tensors={k: v.copy() for k, v in tensors.items()})
+    a.replay.rng = np.random.default_rng(9)
+    b.replay.rng = np.random.default_rng(9)
+    torch.manual_seed(1)
+    a.submit(b"w", msg, 0.2, {b"w"})
+    b.submit(b"w", msg, 0.2, {b"w"})
+    np.testing.assert_allclose(a.flat.numpy(), b.flat.numpy(), rtol=1e-6, atol=1e-7)

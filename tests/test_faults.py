@@ -113,3 +113,24 @@ def test_resume_sets_a_truncated_checkpoint_aside_and_uses_the_previous(tmp_path
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["env_steps"] >= 60000 and summary["stop_reason"] == "total_steps"
     assert os.path.basename(summary["resumed_from"]) == entries[-2]["file"]
+
+
+def test_a2c_barrier_goes_on_when_a_worker_is_killed(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(
+        [*PY, "launch", "--workers", "2", "--plain", "--algo", "a2c", "--seed", "3",
+         "--run-dir", str(run_dir), "--bind", f"tcp://127.0.0.1:{free_port()}",
+         "--sync-timeout", "0.5", "--heartbeat-timeout", "3", "--lr", "3e-3",
+         "--target-return", "475", "--total-steps", "5000000", "--time-limit", "150"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        status = wait_until(lambda: (s := status_of(run_dir)).get("updates", 0) > 50
+                            and len(s.get("workers", [])) == 2 and s, 60, "a2c training")
+        os.kill(int(status["workers"][0]["name"].split("-")[-2]), signal.SIGKILL)
+        out, err = proc.communicate(timeout=170)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out + err
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["solved"] and summary["sync_missed"] >= 1, summary
