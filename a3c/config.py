@@ -41,7 +41,9 @@ class TrainConfig:
     """Everything that defines a run; the learner sends it to every worker in the welcome."""
 
     algo: str = opt("a3c", "training algorithm", choices=ALGOS)
-    env: str = opt("CartPole-v1", "environment spec (a registered gymnasium id)")
+    env: str = opt("CartPole-v1", "environment spec: a gymnasium id (CartPole-v1, ALE/Pong-v5, "
+                   "MinAtar/Breakout-v1, VizdoomBasic-v1), mario:SuperMarioBros-1-1-v0, "
+                   "retro:GAME, trading:spread or pkg.module:Factory")
     env_kwargs: dict = opt({}, "JSON object of keyword arguments passed to the env")
     envs_per_worker: int = opt(8, "envs each worker steps as one vector env", minimum=1)
     t_max: int = opt(16, "rollout length in steps per env before each payload", minimum=1)
@@ -61,7 +63,11 @@ class TrainConfig:
     value_coef: float = opt(0.5, "value loss coefficient", minimum=0.0)
     entropy_coef: float = opt(0.01, "entropy bonus coefficient", minimum=0.0)
     hidden: list = opt([64, 64], "hidden layer sizes of the MLP encoder, comma separated")
-    lstm: bool = opt(False, "add an LSTM core between the encoder and the heads")
+    cnn: str = opt("auto", "CNN for image observations: a3c (the A3C paper's), nature (the "
+                   "Nature DQN's), minatar; auto picks minatar below 36x36, else a3c",
+                   choices=("auto", "a3c", "nature", "minatar"))
+    lstm: bool = opt(False, "add an LSTM core between the encoder and the heads (the presets "
+                     "turn it on for pixel envs)")
     lstm_size: int = opt(128, "LSTM hidden size", minimum=1)
     seed: int = opt(1, "random seed (each worker and env derives its own from it)")
     total_steps: int = opt(5_000_000, "stop after this many env steps", minimum=1)

@@ -23,9 +23,13 @@ def evaluate(model: Model, spec: str, episodes: int, *, seed: int,
     if episodes <= 0:
         return []
     greedy = greedy or model.greedy_only  # action values: act on the best one
+    from envs import FAMILIES, family_of
+
     n = min(episodes, MAX_EVAL_ENVS)
+    if FAMILIES[family_of(spec)].one_per_process:
+        n = min(n, 4)  # one process per env
     quota = np.array([episodes // n + (i < episodes % n) for i in range(n)])
-    venv = make_vec_env(spec, n, env_kwargs)
+    venv = make_vec_env(spec, n, env_kwargs, training=False)
     try:
         stepper = Stepper(venv, model, seed)
         counted = np.zeros(n, dtype=np.int64)
@@ -33,7 +37,7 @@ def evaluate(model: Model, spec: str, episodes: int, *, seed: int,
         while (counted < quota).any():
             logits, _, next_state = stepper.policy()
             tr = stepper.advance(sample_actions(logits, greedy), next_state)
-            for i, ret in zip(tr.ended, tr.ended_returns, strict=True):
+            for i, ret, _ in tr.episodes:
                 if counted[i] < quota[i]:
                     returns.append(float(ret))
                     counted[i] += 1

@@ -1,7 +1,8 @@
 """Models as encoder x core x head, built from the env's spaces and the algorithm.
 
-encoder: observation -> features (an MLP for vectors, one-hot + MLP for discrete states;
-         the CNN for pixels plugs in at ``make_encoder``)
+encoder: observation -> features (an MLP for vectors, one-hot + MLP for discrete states,
+         a CNN for [C, H, W] images: the A3C paper's, the Nature DQN's or MinAtar's; uint8
+         pixels are scaled inside the model)
 core:    optional LSTM over time (one ``nn.LSTMCell``: cheap to step while acting, and the
          same weights unrolled for learning)
 heads:   policy logits and a state value (a3c, a2c, ppo); action values, optionally dueling
@@ -68,15 +69,77 @@ class OneHotEncoder(Encoder):
         return self.mlp(nn.functional.one_hot(obs.reshape(-1).long(), self.n).float())
 
 
+def _conv(c_in: int, c_out: int, k: int, s: int) -> nn.Conv2d:
+    layer = nn.Conv2d(c_in, c_out, k, s)
+    nn.init.orthogonal_(layer.weight, math.sqrt(2))
+    assert layer.bias is not None
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+# (channels, kernel, stride) per conv layer, then the fully connected width
+CNNS = {
+    "a3c": ([(16, 8, 4), (32, 4, 2)], 256),  # the A3C paper's (Mnih et al. 2016) network
+    "nature": ([(32, 8, 4), (64, 4, 2), (64, 3, 1)], 512),  # the Nature DQN network
+    "minatar": ([(16, 3, 1)], 128),  # the MinAtar paper's network for 10x10xC
+}
+CNN_CHOICES = ("auto", *CNNS)
+
+
+class CNNEncoder(Encoder):
+    """[C, H, W] uint8 (or float) images: scaled by the space's high inside the model, then
+    ReLU convolutions and one ReLU fully connected layer."""
+
+    def __init__(self, shape: tuple[int, ...], kind: str, scale: float):
+        super().__init__()
+        convs, fc = CNNS[kind]
+        layers: list[nn.Module] = []
+        c = shape[0]
+        for c_out, k, s in convs:
+            layers += [_conv(c, c_out, k, s), nn.ReLU()]
+            c = c_out
+        self.convs = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            n_flat = self.convs(torch.zeros(1, *shape)).shape[1]
+        self.fc = nn.Sequential(_init(nn.Linear(n_flat, fc), math.sqrt(2)), nn.ReLU())
+        self.scale = 1.0 / scale
+        self.out_dim = fc
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.convs(obs.float() * self.scale))
+
+
+def is_image(obs_space: gym.Space) -> bool:
+    """[C, H, W] observations (what envs.make_env gives for pixels)."""
+    return isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 3
+
+
+def cnn_kind(obs_space: gym.Space, cnn: str = "auto") -> str:
+    if cnn != "auto":
+        return cnn
+    h, w = obs_space.shape[1:]  # type: ignore[index]
+    return "minatar" if min(h, w) < 36 else "a3c"
+
+
 def make_encoder(obs_space: gym.Space, hidden: list[int],
-                 activation: type[nn.Module] = nn.Tanh) -> Encoder:
+                 activation: type[nn.Module] = nn.Tanh, cnn: str = "auto") -> Encoder:
     """The encoder for an observation space."""
     if isinstance(obs_space, gym.spaces.Discrete):
         return OneHotEncoder(int(obs_space.n), hidden, activation)
+    if is_image(obs_space):
+        assert isinstance(obs_space, gym.spaces.Box)
+        kind = cnn_kind(obs_space, cnn)
+        high = float(np.max(obs_space.high))
+        scale = high if np.isfinite(high) and high > 0 else 1.0
+        try:
+            return CNNEncoder(tuple(obs_space.shape), kind, scale)
+        except RuntimeError as e:
+            raise UserError(f"the {kind} CNN does not fit observations of shape "
+                            f"{obs_space.shape}: {e}") from None
     if isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) <= 2:
         return MLPEncoder(int(np.prod(obs_space.shape)), hidden, activation)
-    raise UserError(f"no encoder for observation space {obs_space} yet "
-                    "(vector and discrete observations are supported)")
+    raise UserError(f"no encoder for observation space {obs_space} (vectors, discrete "
+                    "states and [C, H, W] images are supported)")
 
 
 class ActorCritic(nn.Module):
@@ -190,9 +253,9 @@ Model = ActorCritic | QNetwork | QTable
 
 
 def actor_critic(obs_space: gym.Space, action_space: gym.Space, *, hidden: list[int],
-                 lstm: bool, lstm_size: int) -> ActorCritic:
+                 lstm: bool, lstm_size: int, cnn: str = "auto") -> ActorCritic:
     """The actor-critic for these spaces."""
-    return ActorCritic(make_encoder(obs_space, hidden), _n_actions(action_space),
+    return ActorCritic(make_encoder(obs_space, hidden, cnn=cnn), _n_actions(action_space),
                        lstm_size if lstm else 0)
 
 
@@ -211,10 +274,10 @@ def build_model(cfg: Any, obs_space: gym.Space, action_space: gym.Space) -> Mode
     if cfg.algo == "dqn":
         if cfg.lstm:
             raise UserError("dqn has no recurrent variant here; drop --lstm")
-        return QNetwork(make_encoder(obs_space, cfg.hidden, nn.ReLU), _n_actions(action_space),
-                        cfg.dueling)
+        return QNetwork(make_encoder(obs_space, cfg.hidden, nn.ReLU, cfg.cnn),
+                        _n_actions(action_space), cfg.dueling)
     return actor_critic(obs_space, action_space, hidden=cfg.hidden, lstm=cfg.lstm,
-                        lstm_size=cfg.lstm_size)
+                        lstm_size=cfg.lstm_size, cnn=cfg.cnn)
 
 
 def signature_extra(cfg: Any, obs_space: gym.Space, action_space: gym.Space) -> dict[str, Any]:

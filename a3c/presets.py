@@ -40,7 +40,37 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
                                   "total_steps": 500_000, "target_window": 100},
 }
 
+# Per family (envs.family_of), where no env-specific preset exists. Pixels: the A3C paper's
+# CNN with an LSTM(256) core for the actor-critics; the Nature CNN on 4 stacked frames for DQN.
+# RMSProp as OpenAI's A2C uses it on Atari (eps 1e-5: with the per-sample mean loss the
+# paper's eps 0.1 inside the square root shrinks the small CNN gradients to nothing).
+_RMS = {"lr": 7e-4, "rms_eps": 1e-5, "max_grad_norm": 0.5, "entropy_coef": 0.01}
+_PIXEL_AC = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16, "t_max": 20,
+             "total_steps": 10_000_000, "target_window": 10}
+_PIXEL_PPO = {**_PIXEL_AC, "t_max": 128, "epochs": 4, "minibatches": 4, "lr": 2.5e-4,
+              "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5, "gae_lambda": 0.95}
+_PIXEL_DQN = {"env_kwargs": {"frame_stack": 4}, "cnn": "nature", "envs_per_worker": 4,
+              "t_max": 16, "lr": 1e-4, "lr_anneal": False, "optimizer": "adam",
+              "batch_size": 32, "buffer_size": 100_000, "learning_starts": 10_000,
+              "replay_ratio": 8.0, "target_update": 1000, "eps_end": 0.01,
+              "eps_fraction": 0.1, "n_step": 3, "max_grad_norm": 10.0,
+              "total_steps": 10_000_000, "target_window": 10}
+FAMILY_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
+    **{(fam, algo): _PIXEL_AC for fam in ("atari", "doom", "mario", "retro")
+       for algo in ("a3c", "a2c")},
+    **{(fam, "ppo"): _PIXEL_PPO for fam in ("atari", "doom", "mario", "retro")},
+    **{(fam, "dqn"): _PIXEL_DQN for fam in ("atari", "doom", "mario", "retro")},
+    # MinAtar: the small CNN without a core, short rollouts over many envs
+    ("minatar", "a3c"): {**_RMS, "envs_per_worker": 16, "t_max": 5, "total_steps": 5_000_000},
+    ("minatar", "a2c"): {**_RMS, "envs_per_worker": 16, "t_max": 5, "total_steps": 5_000_000},
+}
+
 
 def preset_for(env: str, algo: str) -> dict[str, Any]:
-    """The preset settings for ``env`` and ``algo`` (empty when there is none)."""
-    return dict(PRESETS.get((env, algo), {}))
+    """The preset settings for ``env`` and ``algo``, else for its family (empty: none)."""
+    from envs import family_of
+
+    if (env, algo) in PRESETS:
+        return dict(PRESETS[(env, algo)])
+    return {k: (dict(v) if isinstance(v, dict) else v)
+            for k, v in FAMILY_PRESETS.get((family_of(env), algo), {}).items()}

@@ -29,8 +29,8 @@ class Transition:
     terminated: np.ndarray
     done: np.ndarray
     valid: np.ndarray
-    ended: np.ndarray  # indices of the envs whose episode ended at this step
-    ended_returns: np.ndarray  # and those episodes' returns
+    ended: np.ndarray  # indices of the envs whose (learning) episode ended at this step
+    episodes: list[tuple[int, float, int]]  # whole episodes that ended: (env, return, length)
 
 
 class Stepper:
@@ -46,6 +46,9 @@ class Stepper:
         self.ep_return = np.zeros(self.n, dtype=np.float64)
         self.ep_length = np.zeros(self.n, dtype=np.int64)
         self.finished: list[tuple[float, int]] = []
+        # Family envs report whole episodes in info["episode"] (real scores over whole games,
+        # below episodic-life and reward-clipping wrappers); other envs: count the rewards.
+        self.info_episodes = venv.metadata.get("episode_stats") == "info"
 
     def reset_model_state(self) -> None:
         """Zero the LSTM state (new parameters from an unrelated run)."""
@@ -58,19 +61,26 @@ class Stepper:
 
     def advance(self, actions: np.ndarray, next_state: State) -> Transition:
         """Step every env with ``actions`` and carry the state produced by ``policy``."""
-        obs, reward, terminated, truncated, _ = self.venv.step(actions)
+        obs, reward, terminated, truncated, info = self.venv.step(actions)
         valid = ~self.prev_done
         done = terminated | truncated
         reward = np.asarray(reward, dtype=np.float32)
         self.ep_return += reward
         self.ep_length += valid
         ended = np.flatnonzero(done)
-        ended_returns = self.ep_return[ended]
+        episodes: list[tuple[int, float, int]] = []
+        if self.info_episodes:
+            if "_episode" in info:
+                for i in np.flatnonzero(info["_episode"]):
+                    episodes.append((int(i), float(info["episode"]["r"][i]),
+                                     int(info["episode"]["l"][i])))
+        else:
+            episodes = [(int(i), float(self.ep_return[i]), int(self.ep_length[i]))
+                        for i in ended]
         if ended.size:
-            for i in ended:
-                self.finished.append((float(self.ep_return[i]), int(self.ep_length[i])))
             self.ep_return[ended] = 0.0
             self.ep_length[ended] = 0
+        self.finished.extend((ret, length) for _, ret, length in episodes)
         if next_state is not None:
             if self.prev_done.any():
                 keep = torch.from_numpy(valid.astype(np.float32)).unsqueeze(-1)
@@ -78,7 +88,7 @@ class Stepper:
         self.state = next_state
         self.prev_done = done
         self.obs = obs
-        return Transition(reward, np.asarray(terminated), done, valid, ended, ended_returns)
+        return Transition(reward, np.asarray(terminated), done, valid, ended, episodes)
 
     def take_finished(self) -> list[tuple[float, int]]:
         """Episodes (return, length) finished since the last call."""

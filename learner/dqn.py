@@ -48,15 +48,18 @@ def check_transitions(msg: Message, obs_shape: tuple[int, ...], obs_dtype: str,
 class DQNRule(Rule):
     payload = "transitions"
 
-    def __init__(self, model: QNetwork, cfg: Any, obs_space: Any, n_actions: int):
+    def __init__(self, model: QNetwork, cfg: Any, obs_space: Any, n_actions: int,
+                 frame_stack: int = 1):
         super().__init__(model, cfg)
         self.q = model
         self.target = copy.deepcopy(model).requires_grad_(False)
         self.obs_shape = tuple(obs_space.shape)
+        # stacked frames travel as the newest frame only (workers.agents.TransitionAgent)
+        self.wire_shape = (1, *self.obs_shape[1:]) if frame_stack > 1 else self.obs_shape
         self.obs_dtype = np.dtype(obs_space.dtype).name
         self.n_actions = n_actions
         self.replay = Replay(cfg.buffer_size, self.obs_shape, obs_space.dtype, gamma=cfg.gamma,
-                             n_step=cfg.n_step, prioritized=cfg.prioritized,
+                             n_step=cfg.n_step, stack=frame_stack, prioritized=cfg.prioritized,
                              alpha=cfg.per_alpha, seed=cfg.seed)
         self.learner_steps = 0
         self.owed = 0.0
@@ -66,7 +69,7 @@ class DQNRule(Rule):
         return self.published
 
     def check(self, msg: Message) -> None:
-        check_transitions(msg, self.obs_shape, self.obs_dtype, self.n_actions)
+        check_transitions(msg, self.wire_shape, self.obs_dtype, self.n_actions)
 
     def submit(self, worker: bytes, msg: Message, progress: float,
                live: set[bytes]) -> Outcome:

@@ -88,7 +88,7 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
     model = build_model(cfg, info.observation_space, info.action_space)
     signature = model_signature(model, signature_extra(cfg, info.observation_space,
                                                        info.action_space))
-    rule = make_rule(cfg, model, info.observation_space, info.action_space)
+    rule = make_rule(cfg, model, info.observation_space, info.action_space, info.frame_stack)
     if opts.resume:
         run = RunDir(Path(opts.resume))
         restored: Restored | None = restore(run, rule, signature)

@@ -11,7 +11,8 @@ from learner.dqn import DQNRule, QLearnRule
 from learner.ppo import PPORule
 
 
-def make_rule(cfg: TrainConfig, model: Any, obs_space: Any, action_space: Any) -> Rule:
+def make_rule(cfg: TrainConfig, model: Any, obs_space: Any, action_space: Any,
+              frame_stack: int = 1) -> Rule:
     """The learner half of ``cfg.algo`` around ``model``."""
     match cfg.algo:
         case "a3c":
@@ -21,7 +22,7 @@ def make_rule(cfg: TrainConfig, model: Any, obs_space: Any, action_space: Any) -
         case "ppo":
             return PPORule(model, cfg, obs_space)
         case "dqn":
-            return DQNRule(model, cfg, obs_space, int(action_space.n))
+            return DQNRule(model, cfg, obs_space, int(action_space.n), frame_stack)
         case "qlearn":
             return QLearnRule(model, cfg, obs_space, int(action_space.n))
     raise ValueError(f"unknown algorithm {cfg.algo!r}")

@@ -155,3 +155,52 @@ def test_a3c_gradient_is_the_gradient_of_the_loss():
     eps = 1e-2
     fd = (loss_at(base + eps * direction) - loss_at(base - eps * direction)) / (2 * eps)
     assert fd == pytest.approx(float(grad @ direction), rel=2e-2, abs=1e-4)
+
+
+PIXELS = gym.spaces.Box(0, 255, (1, 84, 84), np.uint8)
+
+
+@pytest.mark.parametrize("cnn,space", [
+    ("a3c", PIXELS), ("nature", gym.spaces.Box(0, 255, (4, 84, 84), np.uint8)),
+    ("auto", gym.spaces.Box(0, 1, (4, 10, 10), np.uint8)),
+])
+def test_cnn_lstm_acting_path_equals_the_learning_unroll(cnn, space):
+    torch.manual_seed(0)
+    model = actor_critic(space, ACT, hidden=[16], lstm=True, lstm_size=256, cnn=cnn)
+    t_len, n = 5, 3
+    high = int(space.high.max())
+    obs = torch.randint(0, high + 1, (t_len, n, *space.shape), dtype=torch.uint8)
+    keep = torch.ones(t_len, n)
+    keep[2, 1] = 0.0  # env 1's episode ends at step 2: its state is reset after it
+    state = model.initial_state(n)
+    assert state is not None and state[0].shape == (n, 256)
+    state0 = state
+    outs = []
+    with torch.no_grad():
+        for t in range(t_len):
+            lg, v, state = model.step(obs[t], state)
+            assert lg.shape == (n, ACT.n) and v.shape == (n,)
+            outs.append((lg, v))
+            state = (state[0] * keep[t, :, None], state[1] * keep[t, :, None])
+        logits, values = model.unroll(obs, state0, keep)
+    torch.testing.assert_close(logits, torch.stack([o[0] for o in outs]))
+    torch.testing.assert_close(values, torch.stack([o[1] for o in outs]))
+    # after the reset env 1 starts again from a zero state: the same as a fresh model call
+    with torch.no_grad():
+        fresh, _, _ = model.step(obs[3, 1:2], model.initial_state(1))
+        torch.testing.assert_close(logits[3, 1:2], fresh)
+
+
+def test_cnn_scales_uint8_pixels_inside_the_model():
+    from a3c.models import CNNEncoder, make_encoder
+
+    enc = make_encoder(PIXELS, [16])
+    assert isinstance(enc, CNNEncoder) and enc.scale == pytest.approx(1 / 255)
+    minatar = make_encoder(gym.spaces.Box(0, 1, (4, 10, 10), np.uint8), [16])
+    assert isinstance(minatar, CNNEncoder) and minatar.scale == 1.0
+    assert [m.kernel_size for m in minatar.convs if isinstance(m, torch.nn.Conv2d)] == [(3, 3)]
+    x = torch.full((2, 1, 84, 84), 255, dtype=torch.uint8)
+    torch.testing.assert_close(enc(x), enc.fc(enc.convs(torch.ones(2, 1, 84, 84))))
+    a3c = [m for m in enc.convs if isinstance(m, torch.nn.Conv2d)]
+    assert [(m.out_channels, m.kernel_size, m.stride) for m in a3c] == [
+        (16, (8, 8), (4, 4)), (32, (4, 4), (2, 2))] and enc.out_dim == 256

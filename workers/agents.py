@@ -21,6 +21,7 @@ from a3c.config import TrainConfig
 from a3c.params import FlatParams
 from a3c.protocol import GRADIENTS, ROLLOUT, TRANSITIONS
 from a3c.stepper import Stepper, epsilon_greedy
+from envs import frame_stack
 from workers.a3c import A3CGradients
 from workers.rollout import RolloutCollector
 
@@ -86,6 +87,7 @@ class TransitionAgent:
         self.apex_eps = (APEX_BASE ** (1 + APEX_ALPHA * (slot % APEX_SLOTS) / (APEX_SLOTS - 1))
                          if cfg.apex_eps else None)
         self.env_steps = 0  # the run's, from the learner's last reply, plus ours since
+        self.frame_stack = frame_stack(cfg.env, cfg.env_kwargs)
         t, n = cfg.t_max, stepper.n
         obs = np.asarray(stepper.obs)
         self.obs = np.zeros((t + 1, *obs.shape), dtype=obs.dtype)
@@ -123,7 +125,9 @@ class TransitionAgent:
         self.first_now = self.first[-1].copy()
         steps = int(self.mask.sum())
         self.env_steps += steps
-        tensors = {"obs": self.obs, "first": self.first, "actions": self.actions,
+        # stacked frames: only the newest travels, the learner's replay rebuilds the stacks
+        obs = self.obs if self.frame_stack == 1 else np.ascontiguousarray(self.obs[:, :, -1:])
+        tensors = {"obs": obs, "first": self.first, "actions": self.actions,
                    "rewards": self.rewards, "terminated": self.terminated, "dones": self.dones,
                    "mask": self.mask}
         return tensors, {"epsilon": eps}, steps

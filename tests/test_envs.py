@@ -1,0 +1,419 @@
+"""Env families, the project's own env and wrappers, the Mario compatibility layer."""
+
+from __future__ import annotations
+
+import importlib.util
+import textwrap
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from a3c.errors import UserError
+from a3c.stepper import Stepper
+from envs import env_info, family_of, frame_stack, make_env, make_vec_env
+from envs.trading import (
+    CSVStreamer,
+    SpreadTrading,
+    evaluate_policy,
+    flip_policy,
+    random_policy,
+    read_quotes,
+    sample_csv,
+    spread_quote,
+)
+from envs.wrappers import AllowBacktracking, Discretizer, EpisodicLife
+
+
+def need(module: str) -> None:
+    if importlib.util.find_spec(module) is None:
+        pytest.skip(f"{module} is not installed (pip install -e '.[all]' installs every family)")
+
+
+# spec, module it needs, kwargs, observation shape, actions
+FAMILY_CASES = [
+    ("PongNoFrameskip-v4", "ale_py", {}, (1, 84, 84), 6),
+    ("ALE/Breakout-v5", "ale_py", {"frame_stack": 4}, (4, 84, 84), 4),
+    ("MinAtar/Breakout-v1", "minatar", {}, (4, 10, 10), 3),
+    ("VizdoomBasic-v1", "vizdoom", {}, (1, 84, 84), 4),
+    ("mario:SuperMarioBros-1-1-v0", "gym_super_mario_bros", {}, (1, 84, 84), 7),
+    ("mario:SuperMarioBros-1-1-v0", "gym_super_mario_bros", {"actions": "RIGHT_ONLY"},
+     (1, 84, 84), 5),
+    ("retro:Airstriker-Genesis-v0", "stable_retro", {}, (1, 84, 84), 8),
+]
+
+
+@pytest.mark.parametrize("spec,module,kwargs,shape,n_actions", FAMILY_CASES,
+                         ids=[f"{c[0]}{'+' if c[2] else ''}" for c in FAMILY_CASES])
+def test_family_constructs_resets_and_steps_headless(spec, module, kwargs, shape, n_actions):
+    need(module)
+    env = make_env(spec, **kwargs)
+    try:
+        assert env.observation_space.shape == shape
+        assert env.observation_space.dtype == np.uint8
+        assert env.action_space == gym.spaces.Discrete(n_actions)
+        obs, _ = env.reset(seed=0)
+        assert obs.shape == shape and obs.dtype == np.uint8
+        assert env.observation_space.contains(obs)
+        for _ in range(30):
+            obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+            assert obs.shape == shape and np.isfinite(reward)
+            if terminated or truncated:
+                env.reset()
+    finally:
+        env.close()
+    info = env_info(spec, kwargs)
+    assert info.observation_space.shape == shape
+    assert info.frame_stack == kwargs.get("frame_stack", 1)
+
+
+def test_pixel_frames_are_not_blank_and_stacks_shift():
+    need("ale_py")
+    env = make_env("ALE/Breakout-v5", frame_stack=4)
+    obs, _ = env.reset(seed=1)
+    assert obs.max() > 0  # a real screen, not zeros
+    new, *_ = env.step(0)
+    np.testing.assert_array_equal(new[:3], obs[1:])  # newest frame last, history shifts
+
+
+def test_retro_vector_env_runs_each_copy_in_its_own_process():
+    need("stable_retro")
+    venv = make_vec_env("retro:Airstriker-Genesis-v0", 2)
+    try:
+        assert isinstance(venv, gym.vector.AsyncVectorEnv)
+        obs, _ = venv.reset(seed=0)
+        assert obs.shape == (2, 1, 84, 84)
+        venv.step(np.array([0, 1]))
+    finally:
+        venv.close()
+
+
+def test_sonic_without_its_rom_says_how_to_import_one():
+    need("stable_retro")
+    import stable_retro
+
+    try:
+        stable_retro.data.get_romfile_path("SonicTheHedgehog-Genesis")
+        pytest.skip("a Sonic ROM is imported here")
+    except FileNotFoundError:
+        pass
+    with pytest.raises(UserError, match="stable_retro.import"):
+        make_env("retro:SonicTheHedgehog-Genesis-v0")
+
+
+def test_atari_training_wrappers_only_in_training():
+    need("ale_py")
+    from envs.wrappers import EpisodicLife as EL
+
+    def layers(env):
+        out = []
+        while isinstance(env, gym.Wrapper):
+            out.append(type(env).__name__)
+            env = env.env
+        return out
+
+    train, play = make_env("ALE/Breakout-v5"), make_env("ALE/Breakout-v5", training=False)
+    assert {"ClipReward", EL.__name__, "AtariPreprocessing", "FireReset"} <= set(layers(train))
+    assert "ClipReward" not in layers(play) and EL.__name__ not in layers(play)
+    # episode statistics sit below the training-only wrappers
+    order = layers(train)
+    assert order.index("RecordEpisodeStatistics") > order.index(EL.__name__)
+
+
+@pytest.mark.parametrize("spec,family", [
+    ("CartPole-v1", "gym"), ("ALE/Pong-v5", "atari"), ("PongNoFrameskip-v4", "atari"),
+    ("MinAtar/Breakout-v1", "minatar"), ("VizdoomBasic-v1", "doom"),
+    ("mario:SuperMarioBros-1-1-v0", "mario"), ("retro:Airstriker-Genesis-v0", "retro"),
+    ("trading:spread", "trading"), ("SpreadTrading-v0", "trading"),
+    ("my_pkg.envs:MyEnv", "custom"),
+])
+def test_family_of_reads_the_spec(spec, family):
+    assert family_of(spec) == family
+
+
+@pytest.mark.parametrize("spec,message", [
+    ("NoSuchEnv-v0", "unknown env 'NoSuchEnv-v0'"),
+    ("mario:Luigi-v0", "expected SuperMarioBros"),
+    ("trading:options", "trading:spread"),
+    ("no_such_module_xyz:Factory", "cannot import no_such_module_xyz"),
+    ("envs.trading:NoSuchFactory", "has no NoSuchFactory"),
+])
+def test_unknown_specs_give_a_clear_message(spec, message):
+    with pytest.raises(UserError, match=message):
+        make_env(spec)
+
+
+def test_missing_family_package_names_the_pip_extra(monkeypatch):
+    import envs
+
+    real = importlib.import_module
+
+    def fake(name, *a, **kw):
+        if name == "vizdoom":
+            raise ImportError("No module named 'vizdoom'")
+        return real(name, *a, **kw)
+
+    monkeypatch.setattr(envs.importlib, "import_module", fake)
+    with pytest.raises(UserError, match=r"pip install 'a3c-zmq\[doom\]'"):
+        make_env("VizdoomBasic-v1")
+
+
+@pytest.mark.parametrize("spec,message", [
+    ("CartPole-v1", "bad --env-kwargs for CartPole-v1"),
+    ("trading:spread", "bad generator settings for wavy.*no_such_setting"),
+])
+def test_bad_env_kwargs_are_a_user_error(spec, message):
+    with pytest.raises(UserError, match=message):
+        make_env(spec, no_such_setting=1)
+
+
+def test_custom_factory_class_or_function(tmp_path, monkeypatch):
+    (tmp_path / "my_envs.py").write_text(textwrap.dedent("""
+        import gymnasium as gym
+        def corridor(length=3):
+            from gymnasium.envs.toy_text import FrozenLakeEnv
+            return FrozenLakeEnv(desc=["S" + "F" * (length - 2) + "G"], is_slippery=False)
+        class NotAnEnv:
+            pass
+    """))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    env = make_env("my_envs:corridor", length=5)
+    assert env.observation_space == gym.spaces.Discrete(5)
+    with pytest.raises(UserError, match="not a gymnasium.Env"):
+        make_env("my_envs:NotAnEnv")
+
+
+def test_frame_stack_is_read_from_the_spec_and_kwargs():
+    assert frame_stack("ALE/Pong-v5", {"frame_stack": 4}) == 4
+    assert frame_stack("ALE/Pong-v5", {}) == 1
+    assert frame_stack("CartPole-v1", {"frame_stack": 4}) == 1
+
+
+# ---- the spread-trading env ------------------------------------------------------------------
+
+@pytest.mark.parametrize("kwargs", [
+    {}, {"generator": "random_walk", "ba_spread": 0.1}, {"generator": "csv"},
+    {"generator": "wavy", "n_products": 2, "spread_coefficients": [1, -1], "trading_fee": 0.01,
+     "time_fee": 0.001, "history_length": 3},
+])
+def test_spread_trading_passes_gymnasiums_env_checker(kwargs):
+    env = SpreadTrading(**kwargs)
+    check_env(env, skip_render_check=True)
+    assert gym.make("SpreadTrading-v0", **kwargs).observation_space == env.observation_space
+
+
+def test_spread_trading_accounting():
+    # one product, quotes (bid, ask) = (1, 2), (3, 4), (5, 6), ... : buy at 2, sell at 5 = +3
+    class Steps(CSVStreamer):
+        def __init__(self):
+            self.data = np.array([[1.0 + 2 * i, 2.0 + 2 * i] for i in range(10)])
+            self.n_products = 1
+            self.path = "-"
+
+    env = SpreadTrading(Steps(), history_length=1, trading_fee=0.1, time_fee=0.01)
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(obs, [1, 2, 0, 1, 0, 0])
+    obs, r, *_, info = env.step(1)  # buy at the ask, 2
+    assert info["position"] == "long" and obs[2] == 2.0 and r == pytest.approx(-0.11)
+    env.step(0)  # hold
+    _, r, *_, info = env.step(2)  # sell at the bid of (5, 6)
+    assert info["realized_pnl"] == pytest.approx(3.0) and info["position"] == "flat"
+    assert r == pytest.approx(3.0 - 0.1 - 0.01)
+    _, r, *_, info = env.step(2)  # open a short at 7
+    _, r, *_, info = env.step(1)  # close at the ask of (9, 10): -3
+    assert info["realized_pnl"] == pytest.approx(-3.0) and info["total_pnl"] == pytest.approx(0)
+
+
+def test_spread_quote_of_a_pair():
+    row = np.array([10.0, 10.5, 4.0, 4.2])
+    assert spread_quote(row, np.array([1.0, -1.0])) == pytest.approx((10.0 - 4.2, 10.5 - 4.0))
+    assert spread_quote(row, np.array([2.0, 1.0])) == pytest.approx((24.0, 25.2))
+
+
+def test_episodes_truncate_at_their_length_or_when_data_runs_out():
+    env = SpreadTrading(episode_length=5)
+    env.reset(seed=0)
+    ends = [env.step(0)[3] for _ in range(5)]
+    assert ends == [False] * 4 + [True]
+    short = SpreadTrading("csv", episode_length=10_000)
+    short.reset(seed=0)
+    rows = len(short.generator.data)  # type: ignore[attr-defined]
+    steps = 0
+    while True:
+        *_, terminated, truncated, info = short.step(0)
+        steps += 1
+        assert not terminated and steps <= rows
+        if truncated:
+            break
+    assert info["status"] == "no more data" and steps == rows - short.history_length + 1
+
+
+def test_csv_streamer_with_and_without_header(tmp_path):
+    body = "1.0,1.1\n2.0,2.2\n3.0,3.3\n"
+    (tmp_path / "h.csv").write_text("bid,ask\n" + body)
+    (tmp_path / "n.csv").write_text(body)
+    for name in ("h.csv", "n.csv"):
+        np.testing.assert_allclose(read_quotes(str(tmp_path / name)),
+                                   [[1.0, 1.1], [2.0, 2.2], [3.0, 3.3]])
+    # header=False on a file with a header: the header row is data, and not numbers
+    with pytest.raises(UserError, match="line 1: not numbers"):
+        read_quotes(str(tmp_path / "h.csv"), header=False)
+    # header=True drops the first line even when it is numeric
+    assert len(read_quotes(str(tmp_path / "n.csv"), header=True)) == 2
+    assert CSVStreamer().n_products == 2 and sample_csv().is_file()
+
+
+@pytest.mark.parametrize("text,message", [
+    ("bid,ask\n1.0,1.1\n2.0,x\n", "line 3: not numbers"),
+    ("1.0,1.1\n2.0,2.1,3.0\n", "line 2: expected 2 columns"),
+    ("1.0,1.1,2.0\n", "line 1: expected an even number"),
+    ("1.0,1.1\n2.0,1.0\n", "line 2: a bid above its ask"),
+    ("1.0,1.1\nnan,1.0\n", "line 2: not finite"),
+    ("bid,ask\n", "no quote rows"),
+])
+def test_csv_streamer_rejects_malformed_rows(tmp_path, text, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(UserError, match=message):
+        read_quotes(str(path))
+
+
+def test_reference_baselines_over_1000_trials():
+    env = SpreadTrading("wavy", ba_spread=0.05, trading_fee=0.01)
+    rand = evaluate_policy(env, random_policy, trials=1000, steps=100, seed=0)
+    flip = evaluate_policy(env, flip_policy, trials=1000, steps=100, seed=0)
+    assert rand.shape == flip.shape == (1000,)
+    # both trade blindly: on average they pay the spread and the fees
+    assert rand.mean() < 0 and flip.mean() < 0
+    assert not np.allclose(rand, flip)
+
+
+# ---- wrappers on hand-made envs --------------------------------------------------------------
+
+class PadEnv(gym.Env):
+    """A MultiBinary pad that records what it was sent and pays ``rewards`` in turn."""
+
+    def __init__(self, rewards=(), n_buttons=12):
+        self.action_space = gym.spaces.MultiBinary(n_buttons)
+        self.observation_space = gym.spaces.Box(0, 1, (1,), np.float32)
+        self.rewards = list(rewards)
+        self.sent: list[np.ndarray] = []
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        self.t = 0
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.sent.append(np.asarray(action))
+        r = self.rewards[self.t] if self.t < len(self.rewards) else 0.0
+        self.t += 1
+        return np.zeros(1, np.float32), r, False, False, {}
+
+
+def test_discretizer_sends_the_button_arrays():
+    from envs.retro import SONIC_COMBOS
+
+    buttons = ["B", "A", "MODE", "START", "UP", "DOWN", "LEFT", "RIGHT", "C", "Y", "X", "Z"]
+    pad = PadEnv()
+    env = Discretizer(pad, buttons, SONIC_COMBOS)
+    assert env.action_space == gym.spaces.Discrete(7)
+    for a in range(7):
+        env.step(a)
+    expect = np.zeros((7, 12), dtype=np.int8)
+    for row, names in enumerate([["LEFT"], ["RIGHT"], ["LEFT", "DOWN"], ["RIGHT", "DOWN"],
+                                 ["DOWN"], ["DOWN", "B"], ["B"]]):
+        for name in names:
+            expect[row, buttons.index(name)] = 1
+    np.testing.assert_array_equal(np.array(pad.sent), expect)
+    with pytest.raises(ValueError, match="unknown button"):
+        Discretizer(PadEnv(), buttons, [["JUMP"]])
+
+
+def test_allow_backtracking_is_never_negative_and_sums_to_the_best_progress():
+    rng = np.random.default_rng(0)
+    steps = rng.normal(0, 1, 200)
+    env = AllowBacktracking(PadEnv(rewards=steps))
+    env.reset()
+    got = [env.step(0)[1] for _ in range(200)]
+    assert min(got) >= 0
+    assert sum(got) == pytest.approx(max(0.0, np.cumsum(steps).max()))
+    env.reset()  # progress starts again from 0
+    assert env.step(0)[1] == pytest.approx(max(0.0, steps[0]))
+
+
+class LivesEnv(gym.Env):
+    """A game of 3 lives, one lost every 4 steps; the game is over with the last."""
+
+    observation_space = gym.spaces.Box(0, 255, (2,), np.uint8)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self):
+        self.ale = self
+        self.t = 0
+        self.resets = 0
+
+    def lives(self):
+        return 3 - self.t // 4
+
+    def reset(self, *, seed=None, options=None):
+        self.t = 0
+        self.resets += 1
+        return np.zeros(2, np.uint8), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.zeros(2, np.uint8), 1.0, self.lives() == 0, False, {}
+
+
+def test_episodic_life_ends_episodes_per_life_and_records_whole_games():
+    base = LivesEnv()
+    env = EpisodicLife(gym.wrappers.RecordEpisodeStatistics(base))
+    venv = gym.vector.SyncVectorEnv([lambda: env], autoreset_mode="NextStep")
+    venv.metadata = {**venv.metadata, "episode_stats": "info"}
+
+    class Zero:
+        def initial_state(self, n):
+            return None
+
+    stepper = Stepper(venv, Zero(), seed=0)  # type: ignore[arg-type]
+    dones = 0
+    for _ in range(26):
+        tr = stepper.advance(np.zeros(1, dtype=np.int64), None)
+        dones += int(tr.done[0])
+    # lives lost at steps 4 and 8 end learning episodes, the game ends at 12: the reset steps
+    # (one after each end) do not count; a whole game of 12 rewards is one reported episode
+    assert dones >= 4
+    finished = stepper.take_finished()
+    assert finished[0] == (12.0, 12) and len(finished) == 2
+    assert base.resets == 1 + len(finished)  # only a finished game reset the emulator
+
+
+# ---- Mario on numpy 2 ------------------------------------------------------------------------
+
+def test_int_ram_reads_ints_and_writes_through():
+    from envs.mario import IntRAM
+
+    buf = np.array([200, 100, 7], dtype=np.uint8)
+    ram = IntRAM(buf)
+    assert ram[0] * 0x100 + ram[1] == 200 * 256 + 100  # overflows with raw uint8 under numpy 2
+    assert ram[0:2].dtype == np.int64
+    ram[2] = 9
+    assert buf[2] == 9 and len(ram) == 3
+
+
+def test_mario_reports_real_positions_and_ends_with_a_death():
+    need("gym_super_mario_bros")
+    env = make_env("mario:SuperMarioBros-1-1-v0", actions="RIGHT_ONLY")
+    env.reset(seed=0)
+    right = 1  # RIGHT_ONLY: NOOP, right, right+A, right+B, right+A+B
+    x0 = None
+    for _ in range(400):
+        _, _, terminated, truncated, info = env.step(right)
+        x0 = info["x_pos"] if x0 is None else x0
+        if terminated or truncated:
+            break
+    assert terminated and not truncated
+    assert info["x_pos"] > x0 and "episode" in info
+    env.close()

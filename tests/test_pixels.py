@@ -1,0 +1,80 @@
+"""Pixel env families over real processes: every algorithm family on the wire, and learning.
+
+Seeded and budgeted: A3C on MinAtar Breakout passes random play (about 0.5) by far within its
+budget (it reaches a mean of 4 in about 15 s on 2 cores); the other runs are short and
+assert that the run completes, logs, checkpoints and rejects nothing on the wire.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import cli, free_port
+
+pytestmark = pytest.mark.slow
+
+
+def need(module: str) -> None:
+    if importlib.util.find_spec(module) is None:
+        pytest.skip(f"{module} is not installed (pip install -e '.[all]' installs every family)")
+
+
+def run(tmp_path: Path, *args: str, timeout: float = 240) -> dict:
+    run_dir = tmp_path / "run"
+    proc = cli("launch", "--workers", "2", "--plain", "--run-dir", str(run_dir),
+               "--bind", f"tcp://127.0.0.1:{free_port()}", *args, timeout=timeout)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["rejected"] == {}, s
+    assert s["updates"] > 0 and Path(s["checkpoint"]).is_file()
+    with (run_dir / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) >= 2 and int(rows[-1]["env_steps"]) > 0
+    return s
+
+
+def test_a3c_learns_minatar_breakout(tmp_path):
+    need("minatar")
+    s = run(tmp_path, "--env", "MinAtar/Breakout-v1", "--seed", "1", "--target-return", "2",
+            "--time-limit", "150", "--eval-episodes", "10")
+    assert s["solved"] and s["return_window"] >= 2, s
+    assert s["eval_episodes"] == 10
+
+
+def test_dqn_on_doom_with_stacked_frames_sends_one_frame_per_step(tmp_path):
+    need("vizdoom")
+    s = run(tmp_path, "--env", "VizdoomBasic-v1", "--algo", "dqn", "--seed", "2",
+            "--total-steps", "2500", "--learning-starts", "500", "--buffer-size", "5000",
+            "--replay-ratio", "1", "--target-return", "none", "--eval-episodes", "2")
+    assert s["env_steps"] >= 2500 and s["eval_episodes"] == 2
+    run_dir = tmp_path / "run"
+    cfg = (run_dir / "config.yaml").read_text()
+    assert "frame_stack: 4" in cfg  # the DQN preset stacks 4 frames
+    with (run_dir / "metrics.csv").open() as f:
+        sizes = [float(r["losses/replay_size"]) for r in csv.DictReader(f)
+                 if r["losses/replay_size"]]
+    # the learner checks that transitions carry one [1, 84, 84] frame per step (a stack of
+    # four is rejected as a shape error, and run() asserted nothing was rejected); its
+    # replay rebuilt the stacks and learned from them
+    assert sizes and max(sizes) >= 2000
+
+
+def test_ppo_on_a_retro_game_with_one_emulator_per_process(tmp_path):
+    need("stable_retro")
+    s = run(tmp_path, "--env", "retro:Airstriker-Genesis-v0", "--algo", "ppo", "--seed", "3",
+            "--envs-per-worker", "2", "--t-max", "32", "--total-steps", "600",
+            "--target-return", "none", "--eval-episodes", "0")
+    assert s["env_steps"] >= 600
+
+
+def test_a2c_on_mario(tmp_path):
+    need("gym_super_mario_bros")
+    s = run(tmp_path, "--env", "mario:SuperMarioBros-1-1-v0", "--algo", "a2c", "--seed", "4",
+            "--envs-per-worker", "2", "--total-steps", "600", "--target-return", "none",
+            "--eval-episodes", "1")
+    assert s["env_steps"] >= 600 and s["eval_episodes"] == 1
