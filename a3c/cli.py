@@ -145,21 +145,99 @@ def _launch_fields(p: argparse.ArgumentParser) -> None:
     add_fields(p, LearnerOptions, "learner")
 
 
+def _checkpoint_flags(p: argparse.ArgumentParser, episodes: int, seed: int) -> None:
+    """The flags of the commands that play a checkpoint's policy (eval, play)."""
+    p.add_argument("--checkpoint", required=True, metavar="PATH",
+                   help="a checkpoint file, a checkpoints folder or a run folder")
+    p.add_argument("--env", default=None, help="env spec (default: the run's)")
+    p.add_argument("--episodes", type=int, default=episodes,
+                   help=f"episodes to play (default: {episodes})")
+    p.add_argument("--seed", type=int, default=seed, help="seed of the (first) episode")
+    p.add_argument("--greedy", action="store_true",
+                   help="take the most likely action instead of sampling from the policy")
+
+
 def _eval_parser(sub: Any) -> None:
     p = sub.add_parser("eval", help="evaluate a checkpoint",
                        description="Load a checkpoint (weights only) and report the mean and "
                                    "standard deviation of the return.")
-    p.add_argument("--checkpoint", required=True, metavar="PATH",
-                   help="a checkpoint file, a checkpoints folder or a run folder")
-    p.add_argument("--episodes", type=int, default=20, help="episodes to play (default: 20)")
-    p.add_argument("--env", default=None, help="env spec (default: the run's)")
-    p.add_argument("--seed", type=int, default=12345, help="seed of the eval envs")
-    p.add_argument("--greedy", action="store_true",
-                   help="take the most likely action instead of sampling from the policy")
+    _checkpoint_flags(p, episodes=20, seed=12345)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--show-table", action="store_true",
                    help="qlearn: print the Q table and the greedy policy on the map")
     p.set_defaults(func=cmd_eval)
+
+
+def _play_parser(sub: Any) -> None:
+    p = sub.add_parser("play", help="watch or record a trained agent",
+                       description="Play episodes with a checkpoint's policy (any algorithm), "
+                                   "print each episode's return, and record them as an MP4.")
+    _checkpoint_flags(p, episodes=1, seed=0)
+    p.add_argument("--video", metavar="OUT.mp4", help="record the episodes' frames as an MP4")
+    p.add_argument("--fps", type=float, default=30.0, help="frames per second of the video")
+    p.add_argument("--render", choices=["human"], default=None,
+                   help="show the env in a window (needs a display)")
+    p.add_argument("--picture", metavar="OUT.png",
+                   help="spread trading: price, position and P&L of the last episode")
+    p.set_defaults(func=cmd_play)
+
+
+def _plot_parser(sub: Any) -> None:
+    p = sub.add_parser("plot", help="plot learning curves of run folders",
+                       description="Learning curves from metrics.csv: the training return "
+                                   "smoothed, with a band, one line per run.")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders")
+    p.add_argument("-o", "--output", default="curves.png", help="PNG to write")
+    p.add_argument("--x", choices=["env_steps", "wall_s"], default="env_steps",
+                   help="x axis (default: env_steps)")
+    p.add_argument("--window", type=int, default=10, help="smoothing window in log rows")
+    p.add_argument("--title", default=None, help="figure title")
+    p.set_defaults(func=cmd_plot)
+
+
+def _envs_parser(sub: Any) -> None:
+    p = sub.add_parser("envs", help="list the env families, which are installed, examples",
+                       description="The env families --env understands.")
+    p.set_defaults(func=cmd_envs)
+
+
+def cmd_play(ns: argparse.Namespace) -> int:
+    from a3c.play import lake_path, play
+
+    episodes = play(ns.checkpoint, env=ns.env, episodes=ns.episodes, video=ns.video,
+                    greedy=ns.greedy, render=ns.render, seed=ns.seed, fps=ns.fps,
+                    picture=ns.picture)
+    for i, ep in enumerate(episodes):
+        print(f"episode {i + 1}: return {ep.ret:.2f} in {ep.length} steps")
+    if episodes[-1].states:
+        from a3c.evaluate import load_model
+
+        _, cfg, _ = load_model(ns.checkpoint, ns.env)
+        path = lake_path(ns.env or cfg.env, cfg.env_kwargs, episodes[-1].states)
+        if path:
+            print("path of the last episode (* where the agent stood):\n" + path)
+    if ns.video:
+        print(f"video: {ns.video}")
+    if ns.picture:
+        print(f"picture: {ns.picture}")
+    return 0
+
+
+def cmd_plot(ns: argparse.Namespace) -> int:
+    from a3c.plot import plot_runs
+
+    labels = plot_runs(ns.runs, ns.output, x=ns.x, window=ns.window, title=ns.title)
+    print(f"{ns.output}: {len(labels)} runs ({', '.join(labels)})")
+    return 0
+
+
+def cmd_envs(ns: argparse.Namespace) -> int:
+    from envs import FAMILIES, installed
+
+    for f in FAMILIES.values():
+        state = "installed" if installed(f.name) else f"pip install 'a3c-zmq[{f.extra}]'"
+        print(f"{f.name:<8} {f.what}\n         {state}; e.g. --env {', --env '.join(f.examples)}")
+    return 0
 
 
 def _keys_parser(sub: Any) -> None:
@@ -195,6 +273,9 @@ def build_parser() -> argparse.ArgumentParser:
     _learner_parser(sub)
     _worker_parser(sub)
     _eval_parser(sub)
+    _play_parser(sub)
+    _plot_parser(sub)
+    _envs_parser(sub)
     _keys_parser(sub)
     launch = sub.add_parser("launch", help="start a learner and N workers and watch them",
                             description=LAUNCH_DESCRIPTION)

@@ -46,17 +46,14 @@ def evaluate(model: Model, spec: str, episodes: int, *, seed: int,
         venv.close()
 
 
-def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None = None,
-                        greedy: bool = False, show_table: bool = False) -> dict[str, Any]:
-    """Load a checkpoint (weights only) and evaluate its policy; a JSON-able report."""
-    import statistics
-
+def load_model(path: str, env: str | None = None) -> tuple[Model, Any, str]:
+    """The model of a checkpoint (weights only), its TrainConfig and the file read."""
     import torch
 
     from a3c.checkpoint import load_checkpoint
     from a3c.config import train_config_from_dict
     from a3c.errors import UserError
-    from a3c.models import QTable, build_model
+    from a3c.models import build_model
     from envs import env_info
 
     torch.set_num_threads(1)
@@ -71,6 +68,19 @@ def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None 
     except RuntimeError as e:
         raise UserError(f"checkpoint {file} does not fit a model for {spec}: {e}") from None
     model.eval()
+    return model, cfg, str(file)
+
+
+def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None = None,
+                        greedy: bool = False, show_table: bool = False) -> dict[str, Any]:
+    """Load a checkpoint (weights only) and evaluate its policy; a JSON-able report."""
+    import statistics
+
+    from a3c.errors import UserError
+    from a3c.models import QTable
+
+    model, cfg, file = load_model(path, env)
+    spec = env or cfg.env
     returns = evaluate(model, spec, episodes, seed=seed, env_kwargs=cfg.env_kwargs,
                        greedy=greedy)
     table = None

@@ -60,6 +60,13 @@ FAMILY_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
        for algo in ("a3c", "a2c")},
     **{(fam, "ppo"): _PIXEL_PPO for fam in ("atari", "doom", "mario", "retro")},
     **{(fam, "dqn"): _PIXEL_DQN for fam in ("atari", "doom", "mario", "retro")},
+    # the spread-trading env: a small MLP, a short horizon (the signal turns every few steps)
+    ("trading", "dqn"): {"hidden": [64, 64], "envs_per_worker": 8, "t_max": 16, "lr": 1e-3,
+                         "lr_anneal": False, "optimizer": "adam", "gamma": 0.9,
+                         "buffer_size": 50_000, "learning_starts": 1000, "replay_ratio": 4.0,
+                         "target_update": 500, "eps_fraction": 0.2, "eps_end": 0.02,
+                         "total_steps": 300_000, "max_grad_norm": 10.0,
+                         "target_window": 100},
     # MinAtar: the small CNN without a core, short rollouts over many envs
     ("minatar", "a3c"): {**_RMS, "envs_per_worker": 16, "t_max": 5, "total_steps": 5_000_000},
     ("minatar", "a2c"): {**_RMS, "envs_per_worker": 16, "t_max": 5, "total_steps": 5_000_000},

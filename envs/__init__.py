@@ -32,6 +32,7 @@ step out of the loss).
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -108,23 +109,16 @@ def family_of(spec: str) -> str:
 
 
 def installed(family: str) -> bool:
-    """Whether a family's packages import."""
-    for module in FAMILIES[family].modules:
-        try:
-            importlib.import_module(module)
-        except Exception:
-            return False
-    return True
+    """Whether a family's packages are installed (found, not imported)."""
+    return all(importlib.util.find_spec(m) is not None for m in FAMILIES[family].modules)
 
 
 def _need(family: str) -> None:
     f = FAMILIES[family]
     for module in f.modules:
-        try:
-            importlib.import_module(module)
-        except ImportError:
+        if importlib.util.find_spec(module) is None:
             raise UserError(f"{f.what} need the {module} package: pip install "
-                            f"'a3c-zmq[{f.extra}]'") from None
+                            f"'a3c-zmq[{f.extra}]'")
 
 
 def check_spec(spec: str) -> str:

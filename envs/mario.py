@@ -19,7 +19,10 @@ scaled by 1/15 for training (the env's reward is in [-15, 15] per frame).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import re
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -64,8 +67,11 @@ def smb_class() -> type:
     """SuperMarioBrosEnv with integer RAM reads (built once, after the ROM patch)."""
     global _SMB
     if _SMB is None:
-        _patch_rom()
-        from gym_super_mario_bros.smb_env import SuperMarioBrosEnv
+        # the old gym it imports prints a notice about itself: not the user's concern here
+        with contextlib.redirect_stderr(io.StringIO()), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            _patch_rom()
+            from gym_super_mario_bros.smb_env import SuperMarioBrosEnv
 
         class CompatSMB(SuperMarioBrosEnv):  # type: ignore[misc,valid-type]
             @property
@@ -84,6 +90,7 @@ _SMB: type | None = None
 
 
 def action_set(name: str) -> list[list[str]]:
+    smb_class()
     from gym_super_mario_bros import actions
 
     if name not in ACTION_SETS:
@@ -99,9 +106,10 @@ class MarioEnv(gym.Env):
     def __init__(self, rom_mode: str = "vanilla", target: tuple[int, int] | None = None,
                  lost_levels: bool = False, actions: str = "SIMPLE_MOVEMENT",
                  render_mode: str | None = None):
+        smb = smb_class()
         from nes_py.wrappers import JoypadSpace
 
-        self.nes = smb_class()(rom_mode=rom_mode, lost_levels=lost_levels, target=target)
+        self.nes = smb(rom_mode=rom_mode, lost_levels=lost_levels, target=target)
         self.combos = action_set(actions)
         buttons = JoypadSpace._button_map
         self.bytes = [sum(buttons[b] for b in combo) for combo in self.combos]
@@ -137,8 +145,9 @@ def parse(name: str) -> dict[str, Any]:
 
 def make(name: str, *, training: bool = True, actions: str = "SIMPLE_MOVEMENT",
          frame_skip: int = 4, frame_stack: int = 0, screen_size: int = 84,
-         reward_scale: float = 1 / 15, max_episode_steps: int = 10_000) -> gym.Env:
-    env: gym.Env = MarioEnv(actions=actions, **parse(name))
+         reward_scale: float = 1 / 15, max_episode_steps: int = 10_000,
+         render_mode: str | None = None) -> gym.Env:
+    env: gym.Env = MarioEnv(actions=actions, render_mode=render_mode, **parse(name))
     env = gym.wrappers.TimeLimit(env, max_episode_steps * frame_skip)
     if frame_skip > 1:
         env = gym.wrappers.MaxAndSkipObservation(env, skip=frame_skip)

@@ -27,7 +27,8 @@ SHOOTER_COMBOS = [[], ["LEFT"], ["RIGHT"], ["B"], ["LEFT", "B"], ["RIGHT", "B"],
 def make(game: str, *, training: bool = True, combos: list[list[str]] | None = None,
          allow_backtracking: bool | None = None, reward_scale: float | None = None,
          frame_skip: int = 4, frame_stack: int = 0, screen_size: int = 84,
-         state: str | None = None, max_episode_steps: int = 4500) -> gym.Env:
+         state: str | None = None, max_episode_steps: int = 4500,
+         render_mode: str | None = None) -> gym.Env:
     import stable_retro
 
     sonic = game.startswith("SonicTheHedgehog")
@@ -35,7 +36,7 @@ def make(game: str, *, training: bool = True, combos: list[list[str]] | None = N
         raise UserError(f"retro: unknown game {game!r} (stable_retro.data.list_games() has "
                         "them all)")
     try:
-        kwargs: dict[str, Any] = {"render_mode": None}
+        kwargs: dict[str, Any] = {"render_mode": render_mode}  # None: headless
         if state is not None:
             kwargs["state"] = state
         env = stable_retro.make(game, **kwargs)

@@ -10,10 +10,11 @@ Actions: 0 hold, 1 buy, 2 sell. Buying when flat opens a long position at the sp
 selling when long closes it at the bid (and the other way round for shorts); buying when long
 or selling when short does nothing but pay the fee. Reward per step: realized profit of the
 step - ``trading_fee`` for a buy or sell - ``time_fee``. Observation: the last
-``history_length`` quotes of every product, the entry price and the position one-hot
-(flat, long, short). Episodes last ``episode_length`` steps, or until the data runs out
-(both are truncations: nothing terminal happens to a market). ``info`` has the last action,
-the step's realized profit, the total profit and the position.
+``history_length`` quotes of every product (or, with ``observe="spread"``, of the spread
+itself), the entry price and the position one-hot (flat, long, short). Episodes last
+``episode_length`` steps, or until the data runs out (both are truncations: nothing terminal
+happens to a market); ``random_start`` starts CSV episodes at a random row. ``info`` has the
+last action, the step's realized profit, the total profit and the position.
 
 Spec: ``trading:spread`` (or the gymnasium id ``SpreadTrading-v0``), kwargs e.g.
 ``{"generator": "csv", "path": "prices.csv", "header": true}``.
@@ -51,11 +52,11 @@ class DataGenerator:
 class WavySignal(DataGenerator):
     """bid = (1 - eps) sin(2 pi i / period_1) + eps sin(2 pi i / period_2); ask = bid + spread."""
 
-    def __init__(self, period_1: float = 10, period_2: float = 50, epsilon: float = 0.1,
+    def __init__(self, period_1: float = 25, period_2: float = 50, epsilon: float = -0.5,
                  ba_spread: float = 0.0, n_products: int = 1):
-        if period_1 <= 0 or period_2 <= 0 or not 0 <= epsilon <= 1 or ba_spread < 0:
-            raise UserError("wavy signal: periods must be > 0, epsilon in [0, 1], "
-                            "ba_spread >= 0")
+        # defaults: the reference material's example signal
+        if period_1 <= 0 or period_2 <= 0 or not math.isfinite(epsilon) or ba_spread < 0:
+            raise UserError("wavy signal: periods must be > 0, epsilon finite, ba_spread >= 0")
         self.p1, self.p2, self.eps, self.spread = period_1, period_2, epsilon, ba_spread
         self.n_products = n_products
 
@@ -169,7 +170,7 @@ class SpreadTrading(gym.Env):
                  generator_kwargs: dict[str, Any] | None = None,
                  spread_coefficients: Sequence[float] | None = None, episode_length: int = 100,
                  trading_fee: float = 0.0, time_fee: float = 0.0, history_length: int = 2,
-                 random_start: bool = False, **flat_kwargs: Any):
+                 random_start: bool = False, observe: str = "products", **flat_kwargs: Any):
         if isinstance(generator, DataGenerator):
             self.generator = generator
         else:
@@ -189,7 +190,10 @@ class SpreadTrading(gym.Env):
         self.trading_fee, self.time_fee = trading_fee, time_fee
         self.history_length = history_length
         self.random_start = random_start
-        size = 2 * n * history_length + 1 + 3
+        if observe not in ("products", "spread"):
+            raise UserError(f"trading: observe must be products or spread, got {observe!r}")
+        self.observe = observe
+        size = 2 * (n if observe == "products" else 1) * history_length + 1 + 3
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (size,), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(3)
         self._rows: Iterator[np.ndarray] = iter(())
@@ -263,8 +267,10 @@ class SpreadTrading(gym.Env):
     def _observation(self) -> np.ndarray:
         onehot = np.zeros(3)
         onehot[self.position] = 1.0
-        return np.concatenate([*self.history[-self.history_length:],
-                               [self.entry_price], onehot]).astype(np.float32)
+        rows = self.history[-self.history_length:]
+        if self.observe == "spread":
+            rows = [np.array(spread_quote(r, self.coefficients)) for r in rows]
+        return np.concatenate([*rows, [self.entry_price], onehot]).astype(np.float32)
 
 
 def make(name: str, *, training: bool = True, **kwargs: Any) -> gym.Env:

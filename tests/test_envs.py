@@ -147,14 +147,12 @@ def test_unknown_specs_give_a_clear_message(spec, message):
 def test_missing_family_package_names_the_pip_extra(monkeypatch):
     import envs
 
-    real = importlib.import_module
+    real = importlib.util.find_spec
 
     def fake(name, *a, **kw):
-        if name == "vizdoom":
-            raise ImportError("No module named 'vizdoom'")
-        return real(name, *a, **kw)
+        return None if name == "vizdoom" else real(name, *a, **kw)
 
-    monkeypatch.setattr(envs.importlib, "import_module", fake)
+    monkeypatch.setattr(envs.importlib.util, "find_spec", fake)
     with pytest.raises(UserError, match=r"pip install 'a3c-zmq\[doom\]'"):
         make_env("VizdoomBasic-v1")
 
@@ -194,6 +192,7 @@ def test_frame_stack_is_read_from_the_spec_and_kwargs():
 
 @pytest.mark.parametrize("kwargs", [
     {}, {"generator": "random_walk", "ba_spread": 0.1}, {"generator": "csv"},
+    {"generator": "csv", "observe": "spread", "random_start": True},
     {"generator": "wavy", "n_products": 2, "spread_coefficients": [1, -1], "trading_fee": 0.01,
      "time_fee": 0.001, "history_length": 3},
 ])
