@@ -126,6 +126,9 @@ class TrainConfig:
     per_alpha: float = dqn(0.6, "prioritization exponent", minimum=0.0)
     per_beta: float = dqn(0.4, "initial importance-sampling exponent (annealed to 1)",
                           minimum=0.0, maximum=1.0)
+    wire_dtype: str = opt("float32", "gradients and parameters on the wire as float32, float16 "
+                          "or bfloat16 (the model and optimizer stay float32)",
+                          choices=("float32", "float16", "bfloat16"))
     # run files and liveness
     checkpoint_every: float = opt(60.0, "seconds between checkpoints", exclusive_minimum=0.0)
     checkpoint_every_updates: int = opt(0, "also checkpoint every this many updates (0: off)",

@@ -45,7 +45,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
 # RMSProp as OpenAI's A2C uses it on Atari (eps 1e-5: with the per-sample mean loss the
 # paper's eps 0.1 inside the square root shrinks the small CNN gradients to nothing).
 _RMS = {"lr": 7e-4, "rms_eps": 1e-5, "max_grad_norm": 0.5, "entropy_coef": 0.01}
-_PIXEL_AC = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16, "t_max": 20,
+_PIXEL_AC = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16, "t_max": 5,
              "total_steps": 10_000_000, "target_window": 10}
 _PIXEL_PPO = {**_PIXEL_AC, "t_max": 128, "epochs": 4, "minibatches": 4, "lr": 2.5e-4,
               "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5, "gae_lambda": 0.95}

@@ -36,8 +36,32 @@ STOP = "stop"  # learner -> worker: the run is over (body: why)
 KINDS = frozenset({HELLO, WELCOME, GRADIENTS, ROLLOUT, TRANSITIONS, PARAMS, HEARTBEAT, STATS,
                    ERROR, STOP})
 
-DTYPES = frozenset({"float32", "float16", "float64", "uint8", "int8", "int32", "int64", "bool"})
-FLOAT_DTYPES = frozenset({"float32", "float16", "float64"})
+DTYPES = frozenset({"float32", "float16", "bfloat16", "float64", "uint8", "int8", "int32",
+                    "int64", "bool"})
+FLOAT_DTYPES = frozenset({"float32", "float16", "bfloat16", "float64"})
+
+# --wire-dtype: gradients and parameters may travel as float16 or bfloat16; receivers get
+# float32 (the model and optimizer stay float32). numpy has no bfloat16: it travels as the
+# upper 16 bits of float32, rounded to nearest even.
+WIRE_DTYPES = ("float32", "float16", "bfloat16")
+WIRE_CAST = frozenset({"grad", "params"})
+FLOAT16_MAX = float(np.finfo(np.float16).max)
+
+
+def to_wire(arr: np.ndarray, dtype: str) -> tuple[np.ndarray, str]:
+    """A float32 array as it travels in ``dtype``: (buffer array, dtype label)."""
+    if dtype == "float16":
+        return np.clip(arr, -FLOAT16_MAX, FLOAT16_MAX).astype(np.float16), "float16"
+    if dtype == "bfloat16":
+        bits = np.ascontiguousarray(arr, dtype=np.float32).view(np.uint32)
+        rounded = bits + (np.uint32(0x7FFF) + ((bits >> np.uint32(16)) & np.uint32(1)))
+        return (rounded >> np.uint32(16)).astype(np.uint16), "bfloat16"
+    return arr, arr.dtype.name
+
+
+def from_bfloat16(raw: np.ndarray) -> np.ndarray:
+    """uint16 bfloat16 bits to float32."""
+    return (raw.astype(np.uint32) << np.uint32(16)).view(np.float32)
 
 MAX_HEADER_BYTES = 1 << 20
 MAX_TENSORS = 64
@@ -73,13 +97,17 @@ class Message:
     nbytes: int = 0
 
 
-def encode(msg: Message) -> list[Any]:
-    """Frames for ``msg``: the packed header, then each tensor's buffer (not copied)."""
+def encode(msg: Message, wire_dtype: str = "float32") -> list[Any]:
+    """Frames for ``msg``: the packed header, then each tensor's buffer (not copied, unless
+    ``wire_dtype`` narrows the float32 gradients or parameters)."""
     specs = []
     buffers = []
     for name, arr in msg.tensors.items():
         arr = np.ascontiguousarray(arr)
-        specs.append([name, arr.dtype.name, list(arr.shape)])
+        label = arr.dtype.name
+        if name in WIRE_CAST and label == "float32" and wire_dtype != "float32":
+            arr, label = to_wire(arr, wire_dtype)
+        specs.append([name, label, list(arr.shape)])
         buffers.append(arr.data.cast("B") if arr.nbytes else b"")
     header = {"p": PROTOCOL_VERSION, "k": msg.kind, "r": msg.run_id, "w": msg.worker_id,
               "s": msg.seq, "v": msg.version, "b": msg.body, "t": specs}
@@ -165,12 +193,17 @@ def _tensor(spec: Any, view: memoryview) -> tuple[str, np.ndarray]:
         raise ProtocolError("dtype", f"dtype {dtype!r} of {name!r} is not allowed")
     if len(shape) > MAX_DIMS or not all(_is_int(d) and d >= 0 for d in shape):
         raise ProtocolError("shape", f"bad shape {shape!r} for {name!r}")
-    itemsize = np.dtype(dtype).itemsize
+    itemsize = 2 if dtype == "bfloat16" else np.dtype(dtype).itemsize
     expected = math.prod(shape) * itemsize
     if expected != view.nbytes:
         raise ProtocolError("size", f"{name!r}: {view.nbytes} bytes for {dtype}{shape}, "
                                     f"expected {expected}")
-    arr = np.frombuffer(view, dtype=dtype).reshape(shape)
+    if dtype == "bfloat16":
+        arr = from_bfloat16(np.frombuffer(view, dtype=np.uint16)).reshape(shape)
+    else:
+        arr = np.frombuffer(view, dtype=dtype).reshape(shape)
+        if name in WIRE_CAST and dtype == "float16":
+            arr = arr.astype(np.float32)
     if dtype in FLOAT_DTYPES and arr.size and not np.isfinite(arr).all():
         raise ProtocolError("nonfinite", f"{name!r} holds NaN or Inf")
     return name, arr

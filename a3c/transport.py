@@ -72,9 +72,9 @@ def connect_dealer(ctx: zmq.Context, address: str, identity: bytes, *, max_bytes
 
 
 def send(sock: zmq.Socket, msg: Message, identity: bytes | None = None,
-         copy: bool = False) -> int:
+         copy: bool = False, wire_dtype: str = "float32") -> int:
     """Send ``msg`` (to ``identity`` on a ROUTER); returns the bytes sent."""
-    frames: list[Any] = encode(msg)
+    frames: list[Any] = encode(msg, wire_dtype)
     if identity is not None:
         frames.insert(0, identity)
     sock.send_multipart(frames, copy=copy, flags=zmq.NOBLOCK)

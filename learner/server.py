@@ -344,7 +344,8 @@ class LearnerServer:
 
     def _send(self, identity: bytes, msg: Message, copy: bool = False) -> None:
         try:
-            self.interval.bytes_out += send(self.sock, msg, identity, copy=copy)
+            self.interval.bytes_out += send(self.sock, msg, identity, copy=copy,
+                                            wire_dtype=self.cfg.wire_dtype)
         except zmq.ZMQError:
             self.rejected["unroutable"] += 1  # the peer is gone or its queue is full
 

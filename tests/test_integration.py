@@ -188,3 +188,28 @@ def test_launch_gives_up_loudly_after_max_restarts(tmp_path):
     assert len(killed) == 2
     assert "died 2 times in 10 minutes" in err and "giving up" in err
     assert summary(run_dir)["stop_reason"] == "interrupted"  # the learner was stopped cleanly
+
+
+def _bytes_per_update(run_dir: Path) -> float:
+    import csv
+    import statistics
+
+    with (run_dir / "metrics.csv").open() as f:
+        values = [float(r["transport/bytes_per_update"]) for r in csv.DictReader(f)
+                  if r["transport/bytes_per_update"]]
+    return statistics.median(values)
+
+
+def test_float16_on_the_wire_halves_the_bytes_and_still_learns(tmp_path):
+    per_update = {}
+    for wire in ("float32", "float16"):
+        run_dir = tmp_path / wire
+        proc = cli("launch", "--workers", "2", "--plain", "--seed", "6", "--run-dir",
+                   str(run_dir), "--bind", f"tcp://127.0.0.1:{free_port()}", "--wire-dtype",
+                   wire, "--target-return", "195", "--eval-episodes", "0", *BUDGET,
+                   timeout=180)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert summary(run_dir)["solved"]
+        per_update[wire] = _bytes_per_update(run_dir)
+    # gradients in and parameters out dominate the bytes of an update
+    assert 0.45 < per_update["float16"] / per_update["float32"] < 0.6, per_update

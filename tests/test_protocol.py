@@ -171,3 +171,30 @@ def test_mutated_tensor_specs_decode_or_are_rejected(name, dtype, shape, payload
         return
     (arr,) = msg.tensors.values()
     assert arr.nbytes == len(payload)
+
+
+@pytest.mark.parametrize("wire,eps,ratio", [("float16", 2 ** -11, 0.5), ("bfloat16", 2 ** -8, 0.5),
+                                            ("float32", 0.0, 1.0)])
+def test_wire_dtype_round_trip_within_its_precision_and_bytes_shrink(wire, eps, ratio):
+    from a3c.protocol import encode as enc
+
+    rng = np.random.default_rng(0)
+    grad = (rng.standard_normal(10_000) * 10.0 ** rng.uniform(-4, 3, 10_000)).astype(np.float32)
+    msg = Message("gradients", run_id="r", worker_id="w", seq=1, version=2,
+                  tensors={"grad": grad, "obs": np.arange(6, dtype=np.float32)})
+    frames = enc(msg, wire)
+    out = decode(frames)
+    got = out.tensors["grad"]
+    assert got.dtype == np.float32 and got.shape == grad.shape
+    np.testing.assert_allclose(got, grad, rtol=eps, atol=1e-7 if wire == "float16" else 0)
+    assert len(frames[1]) == grad.nbytes * ratio  # gradients shrink...
+    assert out.tensors["obs"].dtype == np.float32  # ...other tensors travel as they are
+    np.testing.assert_array_equal(out.tensors["obs"], np.arange(6))
+
+
+def test_float16_wire_saturates_instead_of_overflowing_to_inf():
+    from a3c.protocol import encode as enc
+
+    grad = np.array([1e6, -1e6, 1.0], dtype=np.float32)
+    got = decode(enc(Message("gradients", tensors={"grad": grad}), "float16")).tensors["grad"]
+    assert np.isfinite(got).all() and got[0] == np.finfo(np.float16).max and got[2] == 1.0

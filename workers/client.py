@@ -51,6 +51,7 @@ class LearnerClient:
         self.rejected = 0
         self.wait_s = 0.0
         self.auth_failures = 0
+        self.wire_dtype = "float32"  # the run's --wire-dtype, from the welcome
         self._connect()
 
     def _connect(self) -> None:
@@ -92,7 +93,7 @@ class LearnerClient:
         msg.worker_id = self.identity
         msg.run_id = self.run_id
         try:
-            self.bytes_out += send(self.sock, msg, copy=copy)
+            self.bytes_out += send(self.sock, msg, copy=copy, wire_dtype=self.wire_dtype)
         except zmq.Again:
             pass  # queue full: the learner is gone or swamped; the request will time out
         self.last_send = time.monotonic()

@@ -128,6 +128,7 @@ class Worker:
                              f"({self.session.cfg.algo} on {self.session.cfg.env}, "
                              f"{self.session.cfg.envs_per_worker} envs)")
                 self.client.run_id = welcome.run_id
+                self.client.wire_dtype = self.session.cfg.wire_dtype
                 if self.train() == "stop":
                     return 0
         except Shutdown:
