@@ -66,6 +66,8 @@ class TrainConfig:
     cnn: str = opt("auto", "CNN for image observations: a3c (the A3C paper's), nature (the "
                    "Nature DQN's), minatar; auto picks minatar below 36x36, else a3c",
                    choices=("auto", "a3c", "nature", "minatar"))
+    shared_encoder: bool = opt(True, "actor and critic share the encoder (off: the value has "
+                               "its own, as in stable-baselines3's PPO)")
     lstm: bool = opt(False, "add an LSTM core between the encoder and the heads (the presets "
                      "turn it on for pixel envs)")
     lstm_size: int = opt(128, "LSTM hidden size", minimum=1)

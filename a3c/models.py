@@ -147,9 +147,15 @@ class ActorCritic(nn.Module):
 
     greedy_only = False
 
-    def __init__(self, encoder: Encoder, n_actions: int, lstm_size: int = 0):
+    def __init__(self, encoder: Encoder, n_actions: int, lstm_size: int = 0,
+                 value_encoder: Encoder | None = None):
         super().__init__()
+        if value_encoder is not None and lstm_size:
+            raise UserError("a separate value network (--no-shared-encoder) has no LSTM "
+                            "variant here; drop --lstm or share the encoder")
         self.encoder = encoder
+        # None: the value head reads the shared features; else its own encoder (SB3's PPO)
+        self.value_encoder = value_encoder
         features = encoder.out_dim
         self.core = nn.LSTMCell(features, lstm_size) if lstm_size else None
         if self.core is not None:
@@ -177,7 +183,8 @@ class ActorCritic(nn.Module):
             assert state is not None
             h, c = self.core(x, state)
             x, state = h, (h, c)
-        return self.policy(x), self.value(x).squeeze(-1), state
+        v = x if self.value_encoder is None else self.value_encoder(obs)
+        return self.policy(x), self.value(v).squeeze(-1), state
 
     def unroll(self, obs: torch.Tensor, state: State,
                keep: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -253,10 +260,12 @@ Model = ActorCritic | QNetwork | QTable
 
 
 def actor_critic(obs_space: gym.Space, action_space: gym.Space, *, hidden: list[int],
-                 lstm: bool, lstm_size: int, cnn: str = "auto") -> ActorCritic:
+                 lstm: bool, lstm_size: int, cnn: str = "auto",
+                 shared_encoder: bool = True) -> ActorCritic:
     """The actor-critic for these spaces."""
+    value_encoder = None if shared_encoder else make_encoder(obs_space, hidden, cnn=cnn)
     return ActorCritic(make_encoder(obs_space, hidden, cnn=cnn), _n_actions(action_space),
-                       lstm_size if lstm else 0)
+                       lstm_size if lstm else 0, value_encoder)
 
 
 def _n_actions(action_space: gym.Space) -> int:
@@ -277,7 +286,8 @@ def build_model(cfg: Any, obs_space: gym.Space, action_space: gym.Space) -> Mode
         return QNetwork(make_encoder(obs_space, cfg.hidden, nn.ReLU, cfg.cnn),
                         _n_actions(action_space), cfg.dueling)
     return actor_critic(obs_space, action_space, hidden=cfg.hidden, lstm=cfg.lstm,
-                        lstm_size=cfg.lstm_size, cnn=cfg.cnn)
+                        lstm_size=cfg.lstm_size, cnn=cfg.cnn,
+                        shared_encoder=cfg.shared_encoder)
 
 
 def signature_extra(cfg: Any, obs_space: gym.Space, action_space: gym.Space) -> dict[str, Any]:

@@ -18,11 +18,16 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
                              "total_steps": 1_000_000},
     ("CartPole-v1", "a2c"): {"envs_per_worker": 32, "t_max": 5, "lr": 1e-2, "entropy_coef": 0.0,
                              "total_steps": 1_000_000},
-    # rl-baselines3-zoo's PPO for CartPole-v1 (8 envs, 32 steps, 20 epochs, lambda 0.8, gamma
-    # 0.98, lr 1e-3 annealed), split over two workers, with its 0.5 gradient clipping.
-    ("CartPole-v1", "ppo"): {"envs_per_worker": 8, "t_max": 32, "epochs": 20, "minibatches": 2,
+    # rl-baselines3-zoo's PPO for CartPole-v1 (8 envs, 32 steps, 20 epochs over one batch of
+    # 256, lambda 0.8, gamma 0.98, lr 1e-3 annealed), split over two workers, with its 0.5
+    # gradient clipping and, as SB3's MlpPolicy, separate policy and value networks. Rollouts
+    # one version old are used (--async, lag 1), so workers collect while the learner learns:
+    # 0.66 of SB3's time to solve, against 0.77 synchronously (--no-async), same env steps.
+    ("CartPole-v1", "ppo"): {"envs_per_worker": 4, "t_max": 32, "epochs": 20, "minibatches": 1,
                              "gae_lambda": 0.8, "gamma": 0.98, "lr": 1e-3, "optimizer": "adam",
-                             "entropy_coef": 0.0, "max_grad_norm": 0.5, "total_steps": 100_000},
+                             "entropy_coef": 0.0, "max_grad_norm": 0.5, "total_steps": 100_000,
+                             "shared_encoder": False, "asynchronous": True,
+                             "max_policy_lag": 1},
     # Near rl-baselines3-zoo's DQN for CartPole-v1 (batch 64, 1e5 buffer, 1000 learning starts,
     # net [256, 256], Adam, gradient clipping 10). The zoo's own settings (lr 2.3e-3, 32 samples
     # per env step, epsilon 0.04 after 16% of 5e4 steps) never met the 475 rule here, nor in
@@ -45,7 +50,7 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
 # RMSProp as OpenAI's A2C uses it on Atari (eps 1e-5: with the per-sample mean loss the
 # paper's eps 0.1 inside the square root shrinks the small CNN gradients to nothing).
 _RMS = {"lr": 7e-4, "rms_eps": 1e-5, "max_grad_norm": 0.5, "entropy_coef": 0.01}
-_PIXEL_AC = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16, "t_max": 5,
+_PIXEL_AC = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16, "t_max": 20,
              "total_steps": 10_000_000, "target_window": 10}
 _PIXEL_PPO = {**_PIXEL_AC, "t_max": 128, "epochs": 4, "minibatches": 4, "lr": 2.5e-4,
               "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5, "gae_lambda": 0.95}
@@ -60,6 +65,10 @@ FAMILY_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
        for algo in ("a3c", "a2c")},
     **{(fam, "ppo"): _PIXEL_PPO for fam in ("atari", "doom", "mario", "retro")},
     **{(fam, "dqn"): _PIXEL_DQN for fam in ("atari", "doom", "mario", "retro")},
+    # ViZDoom's scenarios are short and easy next to Atari: explore over 50k steps, not 1M,
+    # and learn from 4 sampled transitions per env step (the CPU learner bounds the rate)
+    ("doom", "dqn"): {**_PIXEL_DQN, "total_steps": 500_000, "learning_starts": 5_000,
+                      "replay_ratio": 4.0, "target_update": 500},
     # the spread-trading env: a small MLP, a short horizon (the signal turns every few steps)
     ("trading", "dqn"): {"hidden": [64, 64], "envs_per_worker": 8, "t_max": 16, "lr": 1e-3,
                          "lr_anneal": False, "optimizer": "adam", "gamma": 0.9,

@@ -60,3 +60,38 @@ def value_at(rows: list[dict], key: str, seconds: float) -> float | None:
             break
         out = value
     return out
+
+
+def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port: int) -> None:
+    """The command line of the "return reached after N minutes" benchmarks."""
+    import argparse
+    import statistics
+    import tempfile
+
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    p.add_argument("--env", default=env)
+    p.add_argument("--algo", default=algo)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--minutes", type=float, default=minutes)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--eval-episodes", type=int, default=100)
+    a = p.parse_args()
+    run_dir = Path(tempfile.mkdtemp(prefix="bench-")) / "run"
+    run = launch(run_dir, "--workers", str(a.workers), "--env", a.env, "--algo", a.algo,
+                 "--seed", str(a.seed), "--target-return", "none",
+                 "--time-limit", str(a.minutes * 60), "--eval-episodes", str(a.eval_episodes),
+                 "--bind", f"tcp://127.0.0.1:{port}", timeout=a.minutes * 60 + 600)
+    s, rows = run.summary, run.rows
+    sps = [v for w, v in series(rows, "charts/SPS") if w > 10]
+    print(f"{a.algo} on {a.env}, {a.workers} workers, run folder {run_dir}")
+    print(f"env steps {s['env_steps']:,} in {s['wall_s']:.0f} s "
+          f"({statistics.median(sps) if sps else 0:,.0f} steps/s median), "
+          f"{s['updates']:,} updates, {s['episodes']:,} episodes")
+    for minute in (1, 2, 5, 10, 15, 20, 30, 60):
+        if minute * 60 <= s["wall_s"] + 1:
+            v = value_at(rows, "charts/return_window", minute * 60)
+            print(f"  mean training return (the stop rule's window) after {minute:>2} min: "
+                  f"{'-' if v is None else f'{v:.2f}'}")
+    if s["eval_episodes"]:
+        print(f"final evaluation: {s['eval_return_mean']:.2f} +/- {s['eval_return_std']:.2f} "
+              f"over {s['eval_episodes']} episodes")

@@ -204,3 +204,21 @@ def test_cnn_scales_uint8_pixels_inside_the_model():
     a3c = [m for m in enc.convs if isinstance(m, torch.nn.Conv2d)]
     assert [(m.out_channels, m.kernel_size, m.stride) for m in a3c] == [
         (16, (8, 8), (4, 4)), (32, (4, 4), (2, 2))] and enc.out_dim == 256
+
+
+def test_separate_value_encoder_leaves_the_policy_alone():
+    torch.manual_seed(0)
+    model = actor_critic(BOX, ACT, hidden=[16], lstm=False, lstm_size=8, shared_encoder=False)
+    obs = torch.randn(6, 5)
+    logits, value, _ = model.step(obs, None)
+    model.zero_grad()
+    value.sum().backward()
+    assert all(p.grad is None or not p.grad.any() for p in model.encoder.parameters())
+    assert any(p.grad.abs().sum() > 0 for p in model.value_encoder.parameters())
+    model.zero_grad()
+    logits.sum().backward()
+    assert all(p.grad is None or not p.grad.any() for p in model.value_encoder.parameters())
+    from a3c.errors import UserError
+
+    with pytest.raises(UserError, match="no LSTM variant"):
+        actor_critic(BOX, ACT, hidden=[16], lstm=True, lstm_size=8, shared_encoder=False)

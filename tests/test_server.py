@@ -125,7 +125,9 @@ def test_bad_messages_get_error_replies_counters_and_never_touch_the_model(serve
     bad = [
         (grad_msg(run_id="other", tensors={"grad": np.zeros(n, np.float32)}), "run_id"),
         (grad_msg(tensors={"grad": np.zeros(n + 1, np.float32)}), "shape"),
-        (grad_msg(tensors={"grad": np.zeros(n, np.float16)}), "dtype"),
+        # float16 and bfloat16 gradients are --wire-dtype formats (decoded to float32)
+        (grad_msg(tensors={"grad": np.zeros(n, np.int32)}), "dtype"),
+        (grad_msg(tensors={"grad": np.zeros(n, np.float64)}), "dtype"),
         (grad_msg(tensors={"grad": np.full(n, np.nan, np.float32)}), "nonfinite"),
         (grad_msg(tensors={"grad": np.zeros(n, np.float32), "x": np.zeros(1)}), "shape"),
         (grad_msg(tensors={"grad": np.zeros(n, np.float32)}, body={"steps": -5}), "body"),
@@ -143,7 +145,7 @@ def test_bad_messages_get_error_replies_counters_and_never_touch_the_model(serve
     np.testing.assert_array_equal(server.rule.params(), params)
     assert server.rule.version == version
     counts = dict(server.rejected)
-    assert counts == {"unknown_worker": 1, "run_id": 1, "shape": 2, "dtype": 1, "nonfinite": 1,
+    assert counts == {"unknown_worker": 1, "run_id": 1, "shape": 2, "dtype": 2, "nonfinite": 1,
                       "body": 2, "unexpected": 1, "msgpack": 1, "version": 1}
 
 
