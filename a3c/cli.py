@@ -202,20 +202,15 @@ def _envs_parser(sub: Any) -> None:
 
 
 def cmd_play(ns: argparse.Namespace) -> int:
-    from a3c.play import lake_path, play
+    from a3c.play import play
 
     episodes = play(ns.checkpoint, env=ns.env, episodes=ns.episodes, video=ns.video,
                     greedy=ns.greedy, render=ns.render, seed=ns.seed, fps=ns.fps,
                     picture=ns.picture)
     for i, ep in enumerate(episodes):
         print(f"episode {i + 1}: return {ep.ret:.2f} in {ep.length} steps")
-    if episodes[-1].states:
-        from a3c.evaluate import load_model
-
-        _, cfg, _ = load_model(ns.checkpoint, ns.env)
-        path = lake_path(ns.env or cfg.env, cfg.env_kwargs, episodes[-1].states)
-        if path:
-            print("path of the last episode (* where the agent stood):\n" + path)
+    if episodes[-1].lake:
+        print("path of the last episode (* where the agent stood):\n" + episodes[-1].lake)
     if ns.video:
         print(f"video: {ns.video}")
     if ns.picture:

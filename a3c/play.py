@@ -20,6 +20,7 @@ class Episode:
     length: int = 0
     states: list[int] = field(default_factory=list)  # discrete observations (FrozenLake)
     trades: list[dict[str, Any]] = field(default_factory=list)  # spread trading, per step
+    lake: str = ""  # FrozenLake: the map with the path taken (see lake_path)
 
 
 class VideoWriter:
@@ -29,7 +30,6 @@ class VideoWriter:
         self.path, self.fps = path, fps
         self.writer: Any = None
         self.size: tuple[int, int] | None = None
-        self.frames = 0
 
     def add(self, frame: np.ndarray) -> None:
         import cv2
@@ -54,7 +54,6 @@ class VideoWriter:
         if (w, h) != self.size:
             frame = cv2.resize(frame, self.size)
         self.writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
-        self.frames += 1
 
     def close(self) -> None:
         if self.writer is not None:
@@ -128,6 +127,8 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
             writer.close()
     if picture and family == "trading":
         trading_png(out[-1], picture)
+    if out[-1].states:
+        out[-1].lake = lake_path(spec, cfg.env_kwargs, out[-1].states)
     return out
 
 
