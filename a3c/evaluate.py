@@ -23,10 +23,10 @@ def evaluate(model: Model, spec: str, episodes: int, *, seed: int,
     if episodes <= 0:
         return []
     greedy = greedy or model.greedy_only  # action values: act on the best one
-    from envs import FAMILIES, family_of
+    from envs import one_per_process
 
     n = min(episodes, MAX_EVAL_ENVS)
-    if FAMILIES[family_of(spec)].one_per_process:
+    if one_per_process(spec, env_kwargs):
         n = min(n, 4)  # one process per env
     quota = np.array([episodes // n + (i < episodes % n) for i in range(n)])
     venv = make_vec_env(spec, n, env_kwargs, training=False)

@@ -23,7 +23,9 @@ wrappers; the stepper reports those real episodes.
 
 ``make_vec_env(spec, n)`` gives n copies as one vector env: the env's own vectorized
 implementation where gymnasium has one (CartPole), a SyncVectorEnv otherwise, an
-AsyncVectorEnv (one process per copy) for stable-retro, which allows one emulator per process.
+AsyncVectorEnv (one process per copy) for stable-retro, which allows one emulator per process
+(also for a ``module:Factory`` env around a retro emulator, or one whose metadata has
+``"one_per_process": True``).
 Every vector env here autoresets in NEXT_STEP mode: the step that ends an episode returns the
 real final observation, and the following step resets that env (the rollout masks that reset
 step out of the loss).
@@ -33,7 +35,10 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import json
+import os
 import re
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -154,10 +159,24 @@ def _register(family: str) -> None:
         doom.register()
 
 
+def _import_here(module_name: str) -> Any:
+    """Import a module, also from the current folder (``python -m`` looks there, console
+    scripts such as ``launch`` do not): ``--env mygame:make`` next to ``mygame.py``."""
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as e:
+        here = os.getcwd()
+        top = module_name.split(".")[0]
+        if e.name != top or here in sys.path or "" in sys.path:
+            raise
+        sys.path.append(here)
+        return importlib.import_module(module_name)
+
+
 def _factory(spec: str) -> Callable[..., gym.Env]:
     module_name, _, attr = spec.partition(":")
     try:
-        module = importlib.import_module(module_name)
+        module = _import_here(module_name)
     except ImportError as e:
         raise UserError(f"--env {spec}: cannot import {module_name}: {e}") from None
     factory = getattr(module, attr, None)
@@ -226,7 +245,7 @@ def make_vec_env(spec: str, num_envs: int, env_kwargs: dict[str, Any] | None = N
         if family == "gym" and gym.spec(spec).vector_entry_point is not None:
             venv = gym.make_vec(spec, num_envs=num_envs, vectorization_mode="vector_entry_point",
                                 **kwargs)
-        elif FAMILIES[family].one_per_process:
+        elif one_per_process(spec, kwargs):
             venv = gym.vector.AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.NEXT_STEP)
         else:
             venv = gym.vector.SyncVectorEnv(fns, autoreset_mode=AutoresetMode.NEXT_STEP)
@@ -239,6 +258,28 @@ def make_vec_env(spec: str, num_envs: int, env_kwargs: dict[str, Any] | None = N
     stats = "rewards" if family in ("gym", "custom") else "info"
     venv.metadata = {**venv.metadata, "episode_stats": stats}
     return venv
+
+
+def one_per_process(spec: str, env_kwargs: dict[str, Any] | None = None) -> bool:
+    """Whether each copy of ``spec`` needs its own process: the retro family, and a
+    ``module:Factory`` env that says so in ``metadata["one_per_process"]`` or wraps a
+    stable-retro emulator (one per process). A factory is probed once per spec and kwargs."""
+    family = check_spec(spec)
+    if family != "custom":
+        return FAMILIES[family].one_per_process
+    key = (spec, json.dumps(env_kwargs or {}, sort_keys=True, default=str))
+    if key not in _ONE_PER_PROCESS:
+        env = make_env(spec, **(env_kwargs or {}))
+        try:
+            base = env.unwrapped
+            _ONE_PER_PROCESS[key] = bool(env.metadata.get("one_per_process")) or \
+                type(base).__module__.split(".")[0] in ("stable_retro", "retro")
+        finally:
+            env.close()
+    return _ONE_PER_PROCESS[key]
+
+
+_ONE_PER_PROCESS: dict[tuple[str, str], bool] = {}
 
 
 def env_info(spec: str, env_kwargs: dict[str, Any] | None = None) -> EnvInfo:

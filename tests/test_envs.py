@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import sys
 import textwrap
 
 import gymnasium as gym
@@ -12,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 
 from a3c.errors import UserError
 from a3c.stepper import Stepper
-from envs import env_info, family_of, frame_stack, make_env, make_vec_env
+from envs import env_info, family_of, frame_stack, make_env, make_vec_env, one_per_process
 from envs.trading import (
     CSVStreamer,
     SpreadTrading,
@@ -180,6 +181,46 @@ def test_custom_factory_class_or_function(tmp_path, monkeypatch):
     assert env.observation_space == gym.spaces.Discrete(5)
     with pytest.raises(UserError, match="not a gymnasium.Env"):
         make_env("my_envs:NotAnEnv")
+
+
+def test_a_custom_factory_is_found_in_the_current_folder(tmp_path, monkeypatch):
+    """``launch`` is a console script, whose sys.path lacks the current folder: a factory
+    module beside the user is still found there."""
+    (tmp_path / "here_envs.py").write_text("from gymnasium.envs.classic_control import "
+                                           "CartPoleEnv as Pole\n")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    assert make_env("here_envs:Pole").action_space == gym.spaces.Discrete(2)
+    with pytest.raises(UserError, match="cannot import not_here_envs"):
+        make_env("not_here_envs:Pole")
+
+
+def test_custom_envs_that_say_so_get_one_process_per_copy(tmp_path, monkeypatch):
+    (tmp_path / "proc_envs.py").write_text(textwrap.dedent("""
+        import os
+        import gymnasium as gym
+        import numpy as np
+        class Pid(gym.Env):
+            metadata = {"one_per_process": True}
+            observation_space = gym.spaces.Box(0, 2**31, (1,), np.float32)
+            action_space = gym.spaces.Discrete(2)
+            def reset(self, *, seed=None, options=None):
+                return np.array([os.getpid()], np.float32), {}
+            def step(self, action):
+                return np.array([os.getpid()], np.float32), 0.0, False, False, {}
+        class Plain(Pid):
+            metadata = {}
+    """))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    assert one_per_process("proc_envs:Pid") and not one_per_process("proc_envs:Plain")
+    for spec, processes in (("proc_envs:Pid", 3), ("proc_envs:Plain", 1)):
+        venv = make_vec_env(spec, 3)
+        try:
+            obs, _ = venv.reset(seed=0)
+            assert len(set(obs[:, 0].tolist())) == processes
+        finally:
+            venv.close()
 
 
 def test_frame_stack_is_read_from_the_spec_and_kwargs():
