@@ -202,7 +202,10 @@ def _envs_parser(sub: Any) -> None:
 
 
 def cmd_play(ns: argparse.Namespace) -> int:
+    from a3c.models import configure_torch
     from a3c.play import play
+
+    configure_torch()
 
     episodes = play(ns.checkpoint, env=ns.env, episodes=ns.episodes, video=ns.video,
                     greedy=ns.greedy, render=ns.render, seed=ns.seed, fps=ns.fps,
@@ -308,6 +311,9 @@ def cmd_launch(ns: argparse.Namespace) -> int:
 
 def cmd_eval(ns: argparse.Namespace) -> int:
     from a3c.evaluate import evaluate_checkpoint
+    from a3c.models import configure_torch
+
+    configure_torch()
 
     if ns.episodes < 1:
         raise UserError("--episodes must be >= 1")

@@ -57,6 +57,9 @@ class TrainConfig:
                          choices=OPTIMIZERS)
     rms_alpha: float = opt(0.99, "RMSProp smoothing constant", minimum=0.0, maximum=1.0)
     rms_eps: float = opt(0.1, "RMSProp epsilon (0.1 as in the A3C paper)", exclusive_minimum=0.0)
+    rms_eps_inside: bool = opt(True, "RMSProp epsilon inside the square root, sqrt(g + eps) "
+                               "(the A3C paper, TensorFlow); off: sqrt(g) + eps, as torch's "
+                               "RMSprop")
     adam_eps: float = opt(1e-5, "Adam epsilon", exclusive_minimum=0.0)
     max_grad_norm: float = opt(40.0, "clip each gradient to this global norm (0 disables)",
                                minimum=0.0)
@@ -66,6 +69,10 @@ class TrainConfig:
     cnn: str = opt("auto", "CNN for image observations: a3c (the A3C paper's), nature (the "
                    "Nature DQN's), minatar; auto picks minatar below 36x36, else a3c",
                    choices=("auto", "a3c", "nature", "minatar"))
+    pixel_norm: str = opt("scale", "image inputs: scale (divide by the space's high) or frame "
+                          "(then standardize each observation to zero mean and unit std, which "
+                          "lifts small objects such as Pong's ball off the background)",
+                          choices=("scale", "frame"))
     shared_encoder: bool = opt(True, "actor and critic share the encoder (off: the value has "
                                "its own, as in stable-baselines3's PPO)")
     lstm: bool = opt(False, "add an LSTM core between the encoder and the heads (the presets "

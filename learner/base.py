@@ -44,7 +44,8 @@ class Rule:
         self.cfg = cfg
         self.flat = FlatParams(model)
         self.optimizer = make_optimizer(cfg.optimizer, self.flat.numel, rms_alpha=cfg.rms_alpha,
-                                        rms_eps=cfg.rms_eps, adam_eps=cfg.adam_eps)
+                                        rms_eps=cfg.rms_eps, adam_eps=cfg.adam_eps,
+                                        rms_eps_inside=cfg.rms_eps_inside)
         self.version = 0
 
     @property

@@ -23,7 +23,7 @@ from a3c.errors import UserError
 from a3c.evaluate import evaluate
 from a3c.keys import server_keys, start_authenticator
 from a3c.metrics import MetricsLogger
-from a3c.models import build_model, signature_extra
+from a3c.models import build_model, configure_torch, signature_extra
 from a3c.params import model_signature
 from a3c.runs import RunDir, atomic_write, config_dict, default_run_dir, write_json
 from a3c.status import plain_line
@@ -79,7 +79,7 @@ def restore(run: RunDir, rule: Rule, signature: str) -> Restored:
 
 def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
     """Serve one run to its end; returns the process exit code."""
-    torch.set_num_threads(1)
+    configure_torch()
     torch.manual_seed(cfg.seed)
     if opts.insecure and not opts.keys and not is_loopback(opts.bind):
         log(f"WARNING: {opts.bind} is bound without authentication or encryption")

@@ -20,18 +20,23 @@ import torch
 
 
 class SharedRMSProp:
-    """RMSProp with epsilon inside the square root, as in the A3C paper."""
+    """RMSProp with epsilon inside the square root, as in the A3C paper (and TensorFlow's), or
+    outside it (``eps_inside=False``: ``d / (sqrt(g) + eps)``, as ``torch.optim.RMSprop``)."""
 
-    def __init__(self, numel: int, alpha: float, eps: float):
+    def __init__(self, numel: int, alpha: float, eps: float, eps_inside: bool = True):
         self.alpha = alpha
         self.eps = eps
+        self.eps_inside = eps_inside
         self.square_avg = torch.zeros(numel)
         self.steps = 0
         self._tmp = torch.empty(numel)
 
     def step(self, param: torch.Tensor, grad: torch.Tensor, lr: float) -> None:
         self.square_avg.mul_(self.alpha).addcmul_(grad, grad, value=1.0 - self.alpha)
-        torch.add(self.square_avg, self.eps, out=self._tmp).sqrt_()
+        if self.eps_inside:
+            torch.add(self.square_avg, self.eps, out=self._tmp).sqrt_()
+        else:
+            torch.sqrt(self.square_avg, out=self._tmp).add_(self.eps)
         param.addcdiv_(grad, self._tmp, value=-lr)
         self.steps += 1
 
@@ -77,8 +82,8 @@ Optimizer = SharedRMSProp | Adam
 
 
 def make_optimizer(name: str, numel: int, *, rms_alpha: float, rms_eps: float,
-                   adam_eps: float) -> Optimizer:
+                   adam_eps: float, rms_eps_inside: bool = True) -> Optimizer:
     """The learner's optimizer by name ('rmsprop' or 'adam')."""
     if name == "adam":
         return Adam(numel, adam_eps)
-    return SharedRMSProp(numel, rms_alpha, rms_eps)
+    return SharedRMSProp(numel, rms_alpha, rms_eps, rms_eps_inside)

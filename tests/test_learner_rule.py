@@ -55,6 +55,27 @@ def test_adam_matches_torch_adam():
     torch.testing.assert_close(x, ref.detach(), rtol=1e-5, atol=1e-7)
 
 
+def test_rmsprop_with_eps_outside_matches_torch_rmsprop():
+    """--no-rms-eps-inside: d / (sqrt(g) + eps), torch.optim.RMSprop's form. Gradients as
+    small as a CNN's on Pong (1e-4 per weight) then take steps near lr; eps 1e-5 inside the
+    square root floors the denominator at 3.2e-3 and shrinks those steps many times over."""
+    rng = np.random.default_rng(2)
+    x0 = torch.tensor(rng.normal(size=50), dtype=torch.float32)
+    ref = x0.clone().requires_grad_(True)
+    torch_rms = torch.optim.RMSprop([ref], lr=7e-4, alpha=0.99, eps=1e-5)
+    outside = SharedRMSProp(50, 0.99, 1e-5, eps_inside=False)
+    inside = SharedRMSProp(50, 0.99, 1e-5, eps_inside=True)
+    x, y = x0.clone(), x0.clone()
+    for _ in range(5):
+        g = torch.tensor(rng.normal(size=50) * 1e-4, dtype=torch.float32)
+        ref.grad = g.clone()
+        torch_rms.step()
+        outside.step(x, g, 7e-4)
+        inside.step(y, g, 7e-4)
+    torch.testing.assert_close(x, ref.detach(), rtol=1e-5, atol=1e-7)
+    assert (x - x0).abs().sum() > 10 * (y - x0).abs().sum()
+
+
 def test_lr_anneals_linearly_to_zero():
     rule = make_rule(lr=0.5, lr_anneal=True, max_grad_norm=0)
     assert rule.learning_rate(0.0) == 0.5

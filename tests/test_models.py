@@ -222,3 +222,34 @@ def test_separate_value_encoder_leaves_the_policy_alone():
 
     with pytest.raises(UserError, match="no LSTM variant"):
         actor_critic(BOX, ACT, hidden=[16], lstm=True, lstm_size=8, shared_encoder=False)
+
+
+def test_frame_standardization_gives_each_observation_zero_mean_and_unit_std():
+    from a3c.models import FRAME_STD_FLOOR, make_encoder
+
+    enc = make_encoder(PIXELS, [16], pixel_norm="frame")
+    frames = torch.full((3, 1, 84, 84), 87, dtype=torch.uint8)
+    frames[0, 0, :6] = 236  # Pong: a white border and a ball on the gray background
+    frames[0, 0, 40:42, 10:12] = 236
+    frames[1] = torch.randint(0, 256, (1, 84, 84), dtype=torch.uint8)
+    frames[2, 0, 0, 0] = 88  # nearly uniform: the std floor keeps it from blowing up
+    x = enc.prepare(frames)
+    torch.testing.assert_close(x[:2].mean((1, 2, 3)), torch.zeros(2), atol=1e-5, rtol=0)
+    torch.testing.assert_close(x[:2].std((1, 2, 3)), torch.ones(2), atol=1e-4, rtol=0)
+    # the ball stands out from the background by 3.9 (in Pong's own frames 3.2), not 0.58
+    assert x[0, 0, 40, 10] - x[0, 0, 30, 30] > 3.5
+    assert x[2].abs().max() <= (1 / 255) / FRAME_STD_FLOOR + 1e-6
+    assert torch.isfinite(enc(torch.zeros(2, 1, 84, 84, dtype=torch.uint8))).all()
+    scaled = make_encoder(PIXELS, [16])
+    torch.testing.assert_close(scaled.prepare(frames), frames.float() / 255)
+
+
+def test_the_pixel_norm_reaches_the_model_from_the_config():
+    from a3c.config import TrainConfig
+    from a3c.models import build_model
+
+    cfg = TrainConfig(algo="a3c", pixel_norm="frame", lstm=True, lstm_size=8)
+    model = build_model(cfg, PIXELS, ACT)
+    assert model.encoder.norm == "frame"
+    dqn = build_model(TrainConfig(algo="dqn", pixel_norm="frame"), PIXELS, ACT)
+    assert dqn.encoder.norm == "frame"

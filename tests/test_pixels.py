@@ -46,6 +46,20 @@ def test_a3c_learns_minatar_breakout(tmp_path):
     assert s["eval_episodes"] == 10
 
 
+def test_a3c_cnn_lstm_reads_a_two_pixel_dot_with_frame_standardization(tmp_path):
+    """The pixel actor-critic preset's settings (A3C CNN, LSTM(256), RMSProp 7e-4, eps 1e-5,
+    clip 0.5, 16 envs x 5 steps) with --pixel-norm frame learn where a 2x2 dot is (a mean of
+    +18 of 20 in about 12 s on 2 cores). Measured once with plain 1/255 scaling instead: the
+    policy settled on one side (about 0) for all of 90 s, which is how A3C failed on Pong."""
+    flags = ("--env", "tests.dot_env:Dot", "--lstm", "--lstm-size", "256",
+             "--envs-per-worker", "16", "--t-max", "5", "--rms-eps", "1e-5",
+             "--max-grad-norm", "0.5", "--seed", "1", "--target-window", "50",
+             "--eval-episodes", "0")
+    s = run(tmp_path, *flags, "--pixel-norm", "frame", "--target-return", "18",
+            "--time-limit", "90")
+    assert s["solved"], s
+
+
 def test_dqn_on_doom_with_stacked_frames_sends_one_frame_per_step(tmp_path):
     need("vizdoom")
     s = run(tmp_path, "--env", "VizdoomBasic-v1", "--algo", "dqn", "--seed", "2",

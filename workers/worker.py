@@ -20,7 +20,7 @@ import torch
 from a3c.config import TrainConfig, WorkerOptions, to_argv, train_config_from_dict
 from a3c.errors import UserError
 from a3c.keys import client_keys
-from a3c.models import build_model, signature_extra
+from a3c.models import build_model, configure_torch, signature_extra
 from a3c.params import FlatParams, model_signature
 from a3c.protocol import (
     ERROR,
@@ -237,7 +237,7 @@ def run_worker(opts: WorkerOptions) -> int:
     """One worker process (or, with --workers K > 1, K of them as child processes)."""
     if opts.workers > 1:
         return _run_many(opts)
-    torch.set_num_threads(1)
+    configure_torch()
     signal.signal(signal.SIGTERM, _raise_shutdown)
     signal.signal(signal.SIGINT, _raise_shutdown)
     return Worker(opts).run()
