@@ -62,7 +62,8 @@ def value_at(rows: list[dict], key: str, seconds: float) -> float | None:
     return out
 
 
-def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port: int) -> None:
+def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port: int,
+                         eval_episodes: int = 100) -> None:
     """The command line of the "return reached after N minutes" benchmarks."""
     import argparse
     import statistics
@@ -74,13 +75,16 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--minutes", type=float, default=minutes)
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--eval-episodes", type=int, default=100)
+    p.add_argument("--eval-episodes", type=int, default=eval_episodes)
+    p.add_argument("--random-episodes", type=int, default=eval_episodes,
+                   help="episodes of uniformly random play, the baseline (0 skips it)")
+    p.add_argument("extra", nargs="*", help="more launch flags, after --")
     a = p.parse_args()
     run_dir = Path(tempfile.mkdtemp(prefix="bench-")) / "run"
     run = launch(run_dir, "--workers", str(a.workers), "--env", a.env, "--algo", a.algo,
                  "--seed", str(a.seed), "--target-return", "none",
                  "--time-limit", str(a.minutes * 60), "--eval-episodes", str(a.eval_episodes),
-                 "--bind", f"tcp://127.0.0.1:{port}", timeout=a.minutes * 60 + 600)
+                 "--bind", f"tcp://127.0.0.1:{port}", *a.extra, timeout=a.minutes * 60 + 600)
     s, rows = run.summary, run.rows
     sps = [v for w, v in series(rows, "charts/SPS") if w > 10]
     print(f"{a.algo} on {a.env}, {a.workers} workers, run folder {run_dir}")
@@ -95,3 +99,31 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
     if s["eval_episodes"]:
         print(f"final evaluation: {s['eval_return_mean']:.2f} +/- {s['eval_return_std']:.2f} "
               f"over {s['eval_episodes']} episodes")
+    if a.random_episodes:
+        rand = random_returns(a.env, a.random_episodes, a.seed)
+        print(f"uniformly random actions: {statistics.mean(rand):.2f} +/- "
+              f"{statistics.pstdev(rand):.2f} over {len(rand)} episodes (the evaluation env)")
+
+
+def random_returns(spec: str, episodes: int, seed: int) -> list[float]:
+    """Returns of uniformly random play in ``spec``'s evaluation env (no training-only
+    wrappers: real game scores), the baseline a trained agent is compared with."""
+    sys.path.insert(0, str(ROOT))
+    from envs import make_env
+
+    env = make_env(spec, training=False)
+    env.action_space.seed(seed)
+    out = []
+    try:
+        for i in range(episodes):
+            env.reset(seed=seed + i)
+            total, done = 0.0, False
+            while not done:
+                _, reward, terminated, truncated, info = env.step(env.action_space.sample())
+                total += float(reward)
+                done = terminated or truncated
+            # family envs record real scores below their training wrappers
+            out.append(float(info["episode"]["r"]) if "episode" in info else total)
+    finally:
+        env.close()
+    return out

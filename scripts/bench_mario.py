@@ -1,0 +1,19 @@
+#!/usr/bin/env python
+"""Benchmark: Super Mario Bros. 1-1 (``mario:SuperMarioBros-1-1-v0``, SIMPLE_MOVEMENT), A2C
+with the pixel actor-critic preset (the A3C CNN, LSTM(256)) or ``--algo ppo``, the return
+reached after 15 minutes on this machine against uniformly random play.
+
+    python scripts/bench_mario.py [--minutes 15] [--algo a2c|ppo]
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchlib import return_after_minutes  # noqa: E402
+
+if __name__ == "__main__":
+    return_after_minutes(__doc__, env="mario:SuperMarioBros-1-1-v0", algo="a2c", minutes=15.0,
+                         port=5596, eval_episodes=10)
