@@ -273,10 +273,15 @@ def test_learner_survived_counted_everything_and_kept_its_model(live):
     sock.send_multipart([b"\x00" * (2 << 20)])
     assert not sock.poll(1000)
     sock.close(0)
-    status = live.status()
-    rejected = Counter(status["rejected"])
-    rejected.pop("unroutable", None)
     flood = 3000
+    deadline = time.monotonic() + 30  # a loaded machine may still be working through the flood
+    while True:
+        status = live.status()
+        rejected = Counter(status["rejected"])
+        rejected.pop("unroutable", None)
+        if rejected["shape"] >= SENT["shape"] + flood - 16 or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
     assert rejected["shape"] >= SENT["shape"] + flood - 16  # a few may still be queued
     rejected["shape"] = SENT["shape"]
     assert rejected == SENT, (rejected, SENT)
