@@ -59,3 +59,75 @@ def test_readme_command_parses_and_validates(command):
         assert cfg.algo in ("a3c", "a2c", "ppo", "dqn", "qlearn")
     elif sub == "worker":
         cli.gather(ns, WorkerOptions, {})
+
+
+def readme_files() -> dict[str, str]:
+    """The README's ```python blocks that start with ``# NAME.py``: files a reader saves."""
+    text = (ROOT / "README.md").read_text()
+    files = {}
+    for block in re.findall(r"```python\n(.*?)```", text, re.S):
+        first = block.splitlines()[0]
+        m = re.match(r"# (\w+\.py)\b", first)
+        if m:
+            files[m.group(1)] = block
+    return files
+
+
+def readme_command_with(needle: str) -> list[str]:
+    matches = [c for c in COMMANDS if needle in c]
+    assert matches, f"no README command mentions {needle}"
+    return shlex.split(matches[0])
+
+
+@pytest.mark.slow
+def test_readme_custom_env_example_learns_as_the_readme_says(tmp_path):
+    """The README's corridor.py, saved as a reader would, trains with the README's command
+    (from the folder holding the file) until its stop rule says solved."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from tests.conftest import free_port
+
+    (tmp_path / "corridor.py").write_text(readme_files()["corridor.py"])
+    words = readme_command_with("corridor:Corridor")
+    assert words[0] == "launch"
+    run_dir = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "a3c.cli", *words, "--plain", "--run-dir", str(run_dir),
+         "--bind", f"tcp://127.0.0.1:{free_port()}", "--time-limit", "120"],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["solved"], summary
+
+
+def test_readme_retro_wrappers_example_builds_airstriker(tmp_path, monkeypatch):
+    """The README's my_retro.py composes the project's retro wrappers around a stable-retro
+    game; with the Airstriker ROM (shipped) and the README's kwargs it builds as a vector env
+    of one process per copy, and steps with Discrete actions and 84x84 frames."""
+    pytest.importorskip("stable_retro", reason="the retro extra is not installed")
+    import json
+
+    import numpy as np
+
+    from envs import make_vec_env, one_per_process
+
+    (tmp_path / "my_retro.py").write_text(readme_files()["my_retro.py"])
+    monkeypatch.syspath_prepend(str(tmp_path))
+    words = readme_command_with("my_retro:make")
+    kwargs = json.loads(words[words.index("--env-kwargs") + 1])
+    assert one_per_process("my_retro:make", kwargs)
+    venv = make_vec_env("my_retro:make", 2, kwargs)
+    try:
+        assert venv.single_observation_space.shape == (1, 84, 84)
+        assert venv.single_action_space.n == len(kwargs["combos"])
+        obs, _ = venv.reset(seed=0)
+        assert obs.shape == (2, 1, 84, 84) and obs.dtype == np.uint8
+        for _ in range(5):
+            obs, reward, *_ = venv.step(np.array([1, 2]))
+        assert np.isfinite(reward).all() and obs.std() > 0
+    finally:
+        venv.close()
