@@ -56,11 +56,10 @@ _RMS = {"lr": 7e-4, "rms_eps": 1e-5, "max_grad_norm": 0.5, "entropy_coef": 0.01}
 # in a supervised check on Pong-like frames had not learned it after 400 steps where frame
 # standardization with eps outside had after 100. t_max 5 over 16 envs: baselines' A2C
 # batch of 80, four times the updates of 20-step rollouts.
-_PIXEL_AC = {**_RMS, "rms_eps_inside": False, "pixel_norm": "frame", "lstm": True,
-             "lstm_size": 256, "envs_per_worker": 16, "t_max": 5, "total_steps": 10_000_000,
-             "target_window": 10}
-_PIXEL_PPO = {**_PIXEL_AC, "rms_eps_inside": True, "pixel_norm": "scale", "t_max": 128,
-              "epochs": 4, "minibatches": 4, "lr": 2.5e-4,
+_PIXEL = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16,
+          "total_steps": 10_000_000, "target_window": 10}
+_PIXEL_AC = {**_PIXEL, "rms_eps_inside": False, "pixel_norm": "frame", "t_max": 5}
+_PIXEL_PPO = {**_PIXEL, "t_max": 128, "epochs": 4, "minibatches": 4, "lr": 2.5e-4,
               "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5, "gae_lambda": 0.95}
 _PIXEL_DQN = {"env_kwargs": {"frame_stack": 4}, "cnn": "nature", "envs_per_worker": 4,
               "t_max": 16, "lr": 1e-4, "lr_anneal": False, "optimizer": "adam",

@@ -4,14 +4,20 @@ its settings validate, so the README cannot drift from the CLI."""
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import re
 import shlex
+import subprocess
+import sys
 
+import numpy as np
 import pytest
 
 from a3c import cli
 from a3c.config import LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions
-from tests.conftest import ROOT
+from envs import make_vec_env, one_per_process
+from tests.conftest import ROOT, free_port
 
 
 def readme_commands() -> list[str]:
@@ -83,13 +89,6 @@ def readme_command_with(needle: str) -> list[str]:
 def test_readme_custom_env_example_learns_as_the_readme_says(tmp_path):
     """The README's corridor.py, saved as a reader would, trains with the README's command
     (from the folder holding the file) until its stop rule says solved."""
-    import json
-    import os
-    import subprocess
-    import sys
-
-    from tests.conftest import free_port
-
     (tmp_path / "corridor.py").write_text(readme_files()["corridor.py"])
     words = readme_command_with("corridor:Corridor")
     assert words[0] == "launch"
@@ -109,12 +108,6 @@ def test_readme_retro_wrappers_example_builds_airstriker(tmp_path, monkeypatch):
     game; with the Airstriker ROM (shipped) and the README's kwargs it builds as a vector env
     of one process per copy, and steps with Discrete actions and 84x84 frames."""
     pytest.importorskip("stable_retro", reason="the retro extra is not installed")
-    import json
-
-    import numpy as np
-
-    from envs import make_vec_env, one_per_process
-
     (tmp_path / "my_retro.py").write_text(readme_files()["my_retro.py"])
     monkeypatch.syspath_prepend(str(tmp_path))
     words = readme_command_with("my_retro:make")
