@@ -50,15 +50,21 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
 # RMSProp as OpenAI's A2C uses it on Atari (eps 1e-5: with the per-sample mean loss the
 # paper's eps 0.1 inside the square root shrinks the small CNN gradients to nothing).
 _RMS = {"lr": 7e-4, "rms_eps": 1e-5, "max_grad_norm": 0.5, "entropy_coef": 0.01}
+_PIXEL = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16,
+          "total_steps": 10_000_000, "target_window": 10}
 # For pixel actor-critics, also each frame standardized and eps outside the square root (as
 # torch's RMSprop, which pytorch-a2c uses on Atari): on a 2x2 dot that decides the reward
 # (tests/dot_env.py), 1/255 scaling with eps inside never found the dot in 90 s of A3C, and
 # in a supervised check on Pong-like frames had not learned it after 400 steps where frame
 # standardization with eps outside had after 100. t_max 5 over 16 envs: baselines' A2C
 # batch of 80, four times the updates of 20-step rollouts.
-_PIXEL = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16,
-          "total_steps": 10_000_000, "target_window": 10}
 _PIXEL_AC = {**_PIXEL, "rms_eps_inside": False, "pixel_norm": "frame", "t_max": 5}
+# Atari: 20-step rollouts (as pytorch-a3c's). With Pong cropped to its playing field
+# (envs.atari.CROPS), A3C reached +18 in 6.5 and 8.4 minutes on 2 cores (seeds 2 and 1,
+# scripts/bench_pong.py) at 4,070-4,110 frames/s per core; 5-step rollouts reached it in 8.2
+# minutes with seed 1 but only +13 in 25 with seed 2, at 3,430-3,460 frames/s per core.
+# Uncropped, the static score and bars stalled it at -20 (tests/catch_env.py).
+_ATARI_AC = {**_PIXEL_AC, "t_max": 20}
 _PIXEL_PPO = {**_PIXEL, "t_max": 128, "epochs": 4, "minibatches": 4, "lr": 2.5e-4,
               "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5, "gae_lambda": 0.95}
 _PIXEL_DQN = {"env_kwargs": {"frame_stack": 4}, "cnn": "nature", "envs_per_worker": 4,
@@ -68,8 +74,9 @@ _PIXEL_DQN = {"env_kwargs": {"frame_stack": 4}, "cnn": "nature", "envs_per_worke
               "eps_fraction": 0.1, "n_step": 3, "max_grad_norm": 10.0,
               "total_steps": 10_000_000, "target_window": 10}
 FAMILY_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
-    **{(fam, algo): _PIXEL_AC for fam in ("atari", "doom", "mario", "retro")
-       for algo in ("a3c", "a2c")},
+    **{(fam, algo): _PIXEL_AC for fam in ("doom", "mario", "retro") for algo in ("a3c", "a2c")},
+    ("atari", "a3c"): _ATARI_AC,
+    ("atari", "a2c"): _ATARI_AC,
     **{(fam, "ppo"): _PIXEL_PPO for fam in ("atari", "doom", "mario", "retro")},
     **{(fam, "dqn"): _PIXEL_DQN for fam in ("atari", "doom", "mario", "retro")},
     # ViZDoom's scenarios are short and easy next to Atari: explore over 50k steps, not 1M,

@@ -4,17 +4,64 @@ No-op starts (up to 30), frame skip 4 with a max over the last two frames, 84x84
 (``AtariPreprocessing``); for training only, end of life = end of episode (``EpisodicLife``)
 and rewards clipped to [-1, 1] (``ClipReward``); FIRE after resets where the game needs it;
 optionally the last k frames stacked (``frame_stack``, beside or instead of the LSTM).
+
+``crop``: keep only rows [top, bottom) of the 210-row screen, resized to 84x84 (the screen is
+resized to 84 wide and as tall as makes the band 84 rows, as the DQN paper's 110x84 with its
+84x84 crop). ``"auto"`` (the default) crops the games listed in ``CROPS`` to their playing
+field, as the A3C reference code (pytorch-a3c, universe-starter-agent) crops Pong's rows 34
+to 194 (here to 193, so that no blended row of the bottom bar remains): the score and the
+white bars above and below the field never move, and static bright areas stall the
+actor-critic (tests/catch_env.py shows it on a small game).
 Episode statistics are recorded below the training-only wrappers, so returns are the game's
 real scores over whole games.
 """
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import gymnasium as gym
 
+from a3c.errors import UserError
 from envs.wrappers import EpisodicLife, FireReset, stack_or_channel
+
+SCREEN_ROWS = 210
+# The playing field's rows [top, bottom) of the 210-row screen, per game
+CROPS = {"Pong": (34, 193)}
+
+
+def game_of(env_id: str) -> str:
+    """``Pong`` for ``PongNoFrameskip-v4``, ``ALE/Pong-v5``, ``PongDeterministic-v4``."""
+    name = env_id.removeprefix("ALE/")
+    return re.split(r"NoFrameskip|Deterministic|-v\d", name)[0]
+
+
+def resolve_crop(env_id: str, crop: Any) -> tuple[int, int] | None:
+    """The rows to keep: ``"auto"`` (per ``CROPS``), ``None``/``False`` (the whole screen) or
+    ``[top, bottom]``."""
+    if crop == "auto":
+        return CROPS.get(game_of(env_id))
+    if crop is None or crop is False:
+        return None
+    try:
+        top, bottom = (int(v) for v in crop)
+    except (TypeError, ValueError):
+        raise UserError(f"crop must be 'auto', null or [top, bottom], not {crop!r}") from None
+    if not 0 <= top < bottom <= SCREEN_ROWS:
+        raise UserError(f"crop rows must satisfy 0 <= top < bottom <= {SCREEN_ROWS}: "
+                         f"{[top, bottom]}")
+    return top, bottom
+
+
+def crop_rows(env: gym.Env, top: int, bottom: int) -> gym.Env:
+    """Rows [top, bottom) of an [H, W] observation (gymnasium's TransformObservation)."""
+    space = env.observation_space
+    assert isinstance(space, gym.spaces.Box)
+    low = space.low[top:bottom]
+    high = space.high[top:bottom]
+    return gym.wrappers.TransformObservation(
+        env, lambda obs: obs[top:bottom], gym.spaces.Box(low, high, dtype=space.dtype))
 
 
 def register() -> None:
@@ -25,14 +72,23 @@ def register() -> None:
 
 def make(env_id: str, *, training: bool = True, frame_stack: int = 0, noop_max: int = 30,
          frame_skip: int = 4, screen_size: int = 84, episodic_life: bool = True,
-         clip_rewards: bool = True, **ale_kwargs: Any) -> gym.Env:
+         clip_rewards: bool = True, crop: Any = "auto", **ale_kwargs: Any) -> gym.Env:
     register()
+    rows = resolve_crop(env_id, crop)
     spec = gym.spec(env_id)
     if spec.kwargs.get("frameskip", 1) != 1:  # ALE/*-v5 skip frames themselves: skip here
         ale_kwargs.setdefault("frameskip", 1)
     env = gym.make(env_id, **ale_kwargs)
+    size: int | tuple[int, int] = screen_size
+    if rows is not None:  # resize so the band is screen_size rows, then keep only the band
+        top, bottom = rows
+        height = round(screen_size * SCREEN_ROWS / (bottom - top))
+        size = (screen_size, height)  # (width, height)
+        first = round(top * height / SCREEN_ROWS)
     env = gym.wrappers.AtariPreprocessing(env, noop_max=noop_max, frame_skip=frame_skip,
-                                          screen_size=screen_size)
+                                          screen_size=size)
+    if rows is not None:
+        env = crop_rows(env, first, first + screen_size)
     env = gym.wrappers.RecordEpisodeStatistics(env)
     if training and episodic_life:
         env = EpisodicLife(env)

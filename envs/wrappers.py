@@ -21,6 +21,10 @@ import cv2
 import gymnasium as gym
 import numpy as np
 
+# One OpenCV thread per process, as one torch thread: the processes are the parallelism, and
+# OpenCV's own pool only contends with the other workers for the cores
+cv2.setNumThreads(1)
+
 
 class EpisodicLife(gym.Wrapper):
     """Terminate on a lost life; reset the game only when it is really over."""

@@ -122,6 +122,35 @@ def test_atari_training_wrappers_only_in_training():
     assert order.index("RecordEpisodeStatistics") > order.index(EL.__name__)
 
 
+def test_pong_is_cropped_to_its_playing_field():
+    """Pong's score and white bars never move; by default only the field is kept (84x84)."""
+    need("ale_py")
+    from envs.atari import game_of, resolve_crop
+
+    assert [game_of(s) for s in ("PongNoFrameskip-v4", "ALE/Pong-v5", "BreakoutDeterministic-v4")
+            ] == ["Pong", "Pong", "Breakout"]
+    assert resolve_crop("ALE/Pong-v5", "auto") == (34, 193)
+    assert resolve_crop("ALE/Breakout-v5", "auto") is None
+    assert resolve_crop("ALE/Breakout-v5", [30, 200]) == (30, 200)
+
+    def first_frame(**kw):
+        env = make_env("PongNoFrameskip-v4", **kw)
+        obs, _ = env.reset(seed=0)
+        env.close()
+        return obs[0]
+
+    field, whole = first_frame(), first_frame(crop=None)
+    assert field.shape == whole.shape == (84, 84)
+    # the whole screen has a white bar (gray 236) across it; the field has none, only the
+    # background (gray 87) on its top and bottom rows
+    assert (whole == 236).all(axis=1).any()
+    assert not (field == 236).all(axis=1).any()
+    assert np.median(field[[0, -1]]) == 87
+    for bad in ("middle", [200, 100], [0, 300], [1]):
+        with pytest.raises(UserError, match="crop"):
+            make_env("PongNoFrameskip-v4", crop=bad)
+
+
 @pytest.mark.parametrize("spec,family", [
     ("CartPole-v1", "gym"), ("ALE/Pong-v5", "atari"), ("PongNoFrameskip-v4", "atari"),
     ("MinAtar/Breakout-v1", "minatar"), ("VizdoomBasic-v1", "doom"),
@@ -457,3 +486,25 @@ def test_mario_reports_real_positions_and_ends_with_a_death():
     assert terminated and not truncated
     assert info["x_pos"] > x0 and "episode" in info
     env.close()
+
+
+def test_the_catch_test_env_and_its_pong_frame():
+    """tests/catch_env.py, the pixel tests' small game: a valid env; with ``pong_frame`` it
+    has Pong's static white bars and a score that counts the points."""
+    from tests.catch_env import BALL_GRAY, Catch
+
+    for pong_frame in (False, True):
+        check_env(Catch(pong_frame=pong_frame), skip_render_check=True)
+    env = Catch(balls=2, pong_frame=True)
+    obs, _ = env.reset(seed=0)
+    assert (obs[0, 12:16] == BALL_GRAY).all() and (obs[0, 78:82] == BALL_GRAY).all()
+    score_rows = obs[0, 2:9].copy()
+    rewards, done, steps = [], False, 0
+    while not done:
+        obs, reward, done, truncated, _ = env.step(0)
+        rewards.append(reward)
+        steps += 1
+        assert not truncated
+    assert sorted(set(rewards)) in ([-1.0, 0.0], [0.0, 1.0], [-1.0, 0.0, 1.0])
+    assert sum(r != 0 for r in rewards) == 2 and steps == 2 * 20  # 60 rows, 3 a step
+    assert (obs[0, 2:9] != score_rows).any()  # two points on the board

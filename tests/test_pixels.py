@@ -60,6 +60,18 @@ def test_a3c_cnn_lstm_reads_a_two_pixel_dot_with_frame_standardization(tmp_path)
     assert s["solved"], s
 
 
+def test_a3c_cnn_lstm_learns_catch_where_the_reward_comes_26_steps_after_the_move(tmp_path):
+    """The pixel actor-critic preset's settings on tests/catch_env.py: a 2x2 ball falls for up
+    to 26 steps and only the catch scores, as a point in Pong. Random play scores about -8 of
+    +10; measured once, +5 after about 2 minutes (380k steps) on 2 cores."""
+    flags = ("--env", "tests.catch_env:Catch", "--lstm", "--lstm-size", "256",
+             "--envs-per-worker", "16", "--t-max", "5", "--rms-eps", "1e-5",
+             "--no-rms-eps-inside", "--pixel-norm", "frame", "--max-grad-norm", "0.5",
+             "--seed", "1", "--target-window", "20", "--eval-episodes", "0")
+    s = run(tmp_path, *flags, "--target-return", "4", "--time-limit", "240", timeout=420)
+    assert s["solved"], s
+
+
 def test_dqn_on_doom_with_stacked_frames_sends_one_frame_per_step(tmp_path):
     need("vizdoom")
     s = run(tmp_path, "--env", "VizdoomBasic-v1", "--algo", "dqn", "--seed", "2",
