@@ -60,10 +60,10 @@ _PIXEL = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16,
 # batch of 80, four times the updates of 20-step rollouts.
 _PIXEL_AC = {**_PIXEL, "rms_eps_inside": False, "pixel_norm": "frame", "t_max": 5}
 # Atari: 20-step rollouts (as pytorch-a3c's). With Pong cropped to its playing field
-# (envs.atari.CROPS), A3C reached +18 in 6.5 and 8.4 minutes on 2 cores (seeds 2 and 1,
-# scripts/bench_pong.py) at 4,070-4,110 frames/s per core; 5-step rollouts reached it in 8.2
-# minutes with seed 1 but only +13 in 25 with seed 2, at 3,430-3,460 frames/s per core.
-# Uncropped, the static score and bars stalled it at -20 (tests/catch_env.py).
+# (envs.atari.CROPS), A3C reached +18 in 6.5, 7.0 and 8.4 minutes on 2 cores (seeds 2, 3
+# and 1, scripts/bench_pong.py) at 4,070-4,120 frames/s per core; 5-step rollouts reached
+# it in 8.2 minutes with seed 1 but only +13 in 25 with seed 2, at 3,430-3,460 frames/s per
+# core. Uncropped, the static score and bars stalled it at -20 (tests/catch_env.py).
 _ATARI_AC = {**_PIXEL_AC, "t_max": 20}
 _PIXEL_PPO = {**_PIXEL, "t_max": 128, "epochs": 4, "minibatches": 4, "lr": 2.5e-4,
               "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5, "gae_lambda": 0.95}
