@@ -141,6 +141,8 @@ def test_pong_is_cropped_to_its_playing_field():
 
     field, whole = first_frame(), first_frame(crop=None)
     assert field.shape == whole.shape == (84, 84)
+    for rows in ([0, 210], [200, 210], [1, 2]):  # any band, however thin, gives 84x84
+        assert first_frame(crop=rows).shape == (84, 84)
     # the whole screen has a white bar (gray 236) across it; the field has none, only the
     # background (gray 87) on its top and bottom rows
     assert (whole == 236).all(axis=1).any()

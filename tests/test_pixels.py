@@ -46,17 +46,20 @@ def test_a3c_learns_minatar_breakout(tmp_path):
     assert s["eval_episodes"] == 10
 
 
+# The pixel actor-critic preset's settings, spelled out for the tests' own envs (a custom env
+# has no family preset)
+PIXEL_AC_FLAGS = ("--lstm", "--lstm-size", "256", "--envs-per-worker", "16", "--t-max", "5",
+                  "--rms-eps", "1e-5", "--max-grad-norm", "0.5", "--pixel-norm", "frame",
+                  "--seed", "1", "--eval-episodes", "0")
+
+
 def test_a3c_cnn_lstm_reads_a_two_pixel_dot_with_frame_standardization(tmp_path):
     """The pixel actor-critic preset's settings (A3C CNN, LSTM(256), RMSProp 7e-4, eps 1e-5,
     clip 0.5, 16 envs x 5 steps) with --pixel-norm frame learn where a 2x2 dot is (a mean of
     +18 of 20 in about 12 s on 2 cores). Measured once with plain 1/255 scaling instead: the
     policy settled on one side (about 0) for all of 90 s, which is how A3C failed on Pong."""
-    flags = ("--env", "tests.dot_env:Dot", "--lstm", "--lstm-size", "256",
-             "--envs-per-worker", "16", "--t-max", "5", "--rms-eps", "1e-5",
-             "--max-grad-norm", "0.5", "--seed", "1", "--target-window", "50",
-             "--eval-episodes", "0")
-    s = run(tmp_path, *flags, "--pixel-norm", "frame", "--target-return", "18",
-            "--time-limit", "90")
+    s = run(tmp_path, "--env", "tests.dot_env:Dot", *PIXEL_AC_FLAGS, "--target-window", "50",
+            "--target-return", "18", "--time-limit", "90")
     assert s["solved"], s
 
 
@@ -64,11 +67,9 @@ def test_a3c_cnn_lstm_learns_catch_where_the_reward_comes_26_steps_after_the_mov
     """The pixel actor-critic preset's settings on tests/catch_env.py: a 2x2 ball falls for up
     to 26 steps and only the catch scores, as a point in Pong. Random play scores about -8 of
     +10; measured once, +5 after about 2 minutes (380k steps) on 2 cores."""
-    flags = ("--env", "tests.catch_env:Catch", "--lstm", "--lstm-size", "256",
-             "--envs-per-worker", "16", "--t-max", "5", "--rms-eps", "1e-5",
-             "--no-rms-eps-inside", "--pixel-norm", "frame", "--max-grad-norm", "0.5",
-             "--seed", "1", "--target-window", "20", "--eval-episodes", "0")
-    s = run(tmp_path, *flags, "--target-return", "4", "--time-limit", "240", timeout=420)
+    s = run(tmp_path, "--env", "tests.catch_env:Catch", *PIXEL_AC_FLAGS, "--no-rms-eps-inside",
+            "--target-window", "20", "--target-return", "4", "--time-limit", "240",
+            timeout=420)
     assert s["solved"], s
 
 
