@@ -1,7 +1,9 @@
-"""Command line: ``a3c {learner,worker,eval,launch}`` and ``launch``.
+"""Command line: ``a3c {learner,worker,config,eval,play,plot,envs,keys,launch}`` and ``launch``.
 
-Flags are generated from the config dataclasses (their field help is the --help text).
-Precedence: defaults < YAML ``--config`` file < flags. Heavy modules (torch, the learner, the
+Flags are generated from the config dataclasses (their field help is the --help text), one
+section per config group; ``--help`` shows the groups the chosen ``--algo`` reads and, next to
+each default, the value the preset for ``--env`` would set. Precedence: defaults < preset <
+YAML ``--config`` file < flags (``a3c.resolve``). Heavy modules (torch, the learner, the
 worker) are imported only by the subcommand that needs them, and by name, so ``a3c`` (shared
 code) does not depend on ``learner`` or ``workers`` at import time.
 """
@@ -9,140 +11,138 @@ code) does not depend on ``learner`` or ``workers`` at import time.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib
 import json
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
-from a3c.config import (
-    LaunchOptions,
-    LearnerOptions,
-    TrainConfig,
-    WorkerOptions,
-    build,
-    field_default,
-    flag,
-    load_yaml,
-)
+from a3c.algorithms import ALGORITHMS
+from a3c.config import GROUPS, LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions
 from a3c.errors import UserError
 from a3c.presets import preset_for
+from a3c.resolve import Resolved, describe, file_settings, resolve
+from a3c.settings import Setting, load_yaml, options, settings_of
+
+RUN_CLASSES = (TrainConfig, LearnerOptions, LaunchOptions)
 
 
-def add_fields(parser: argparse.ArgumentParser, cls: type, title: str,
-               skip: Sequence[str] = ()) -> None:
-    """One flag per dataclass field, its help from the field's metadata (fields with a
-    ``group`` get their own section)."""
-    groups: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
-        if f.name in skip:
-            continue
-        section = f.metadata.get("group")
-        name = f"{title} ({section})" if section else title
-        if name not in groups:
-            groups[name] = parser.add_argument_group(name)
-        group = groups[name]
-        default = field_default(f)
-        help_text = f.metadata.get("help", "")
+def _shown(value: Any) -> str:
+    if isinstance(value, list):
+        return ",".join(map(str, value))
+    if isinstance(value, dict):
+        return json.dumps(value)
+    return str(value)
+
+
+def add_settings(parser: argparse.ArgumentParser, title: str, settings: Sequence[Setting], *,
+                 hidden: bool = False, preset: dict[str, Any] | None = None,
+                 preset_label: str = "") -> None:
+    """One flag per setting, in a section ``title`` (parsed but not listed when ``hidden``);
+    where ``preset`` sets a value, --help shows it beside the default."""
+    group = parser.add_argument_group(title)
+    for s in settings:
+        default = s.default
+        shown = f"default: {_shown(default)}"
+        if preset and s.name in preset:
+            shown += f"; {preset_label}: {_shown(preset[s.name])}"
+        text = argparse.SUPPRESS if hidden else f"{s.help} ({shown})"
         if isinstance(default, bool):
-            group.add_argument(flag(f.name), dest=f.name, action=argparse.BooleanOptionalAction,
-                               default=argparse.SUPPRESS,
-                               help=f"{help_text} (default: {default})")
+            group.add_argument(s.flag, dest=s.name, action=argparse.BooleanOptionalAction,
+                               default=argparse.SUPPRESS, help=text)
             continue
-        shown = ",".join(map(str, default)) if isinstance(default, list) else default
-        if isinstance(default, dict):
-            shown = json.dumps(default)
-        choices = f.metadata.get("choices")
-        group.add_argument(flag(f.name), dest=f.name, default=argparse.SUPPRESS, choices=choices,
-                           metavar=f.name.upper() if not choices else None,
-                           help=f"{help_text} (default: {shown})")
+        choices = tuple(ALGORITHMS) if s.name == "algo" else s.field.metadata.get("choices")
+        group.add_argument(s.flag, dest=s.name, default=argparse.SUPPRESS, choices=choices,
+                           metavar=s.name.upper() if not choices else None, help=text)
 
 
-def gather(ns: argparse.Namespace, cls: type, file_values: dict[str, Any],
-           base: dict[str, Any] | None = None) -> Any:
-    """A validated ``cls`` from ``base`` (a preset or a resumed run's config), the YAML
-    values and the flags given, later ones winning."""
-    names = {f.name for f in dataclasses.fields(cls)}
-    given = {**file_values, **vars(ns)}
-    values = {k: v for k, v in (base or {}).items() if k in names}
-    values.update({k: v for k, v in given.items() if k in names})
-    return build(cls, values)
+def scan(argv: Sequence[str]) -> tuple[str, str, bool]:
+    """The --algo, --env and --preset that ``argv`` (or its --config file) asks for."""
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--algo", default=None)
+    p.add_argument("--env", default=None)
+    p.add_argument("--config", default=None)
+    p.add_argument("--preset", action=argparse.BooleanOptionalAction, default=True)
+    ns, _ = p.parse_known_args(list(argv))
+    algo, env = ns.algo, ns.env
+    if ns.config and ns.config != "-" and (algo is None or env is None):
+        try:
+            values = load_yaml(ns.config)
+        except UserError:
+            values = {}
+        algo = algo or values.get("algo")
+        env = env or values.get("env")
+    return str(algo or TrainConfig.algo), str(env or TrainConfig.env), bool(ns.preset)
 
 
-def base_values(ns: argparse.Namespace, file_values: dict[str, Any]) -> dict[str, Any]:
-    """What the given settings sit on: a resumed run's own config.yaml, else the env's preset.
-
-    Resuming, the run folder is the one resumed, whatever its config.yaml says."""
-    given = {**file_values, **vars(ns)}
-    if given.get("resume"):
-        folder = str(given["resume"])
-        saved = read_run_config(folder)
-        return {**saved, "run_dir": folder, "resume": folder}
-    if getattr(ns, "preset", True):
-        return preset_for(str(given.get("env", TrainConfig.env)),
-                          str(given.get("algo", TrainConfig.algo)))
-    return {}
-
-
-def read_run_config(folder: str) -> dict[str, Any]:
-    """A run folder's config.yaml as a dict."""
-    import yaml
-
-    path = Path(folder) / "config.yaml"
-    if not path.is_file():
-        raise UserError(f"--resume {folder}: not a run folder (no config.yaml)")
-    data = yaml.safe_load(path.read_text())
-    if not isinstance(data, dict):
-        raise UserError(f"{path} is not a mapping of settings")
-    return data
+def add_train_settings(parser: argparse.ArgumentParser, argv: Sequence[str]) -> None:
+    """TrainConfig's flags: its top level as 'training', then one section per group. The
+    groups the scanned --algo does not read are parsed (a3c.resolve refuses them with a
+    reason) but not listed."""
+    algo, env, use_preset = scan(argv)
+    record = ALGORITHMS.get(algo, ALGORITHMS[TrainConfig.algo])
+    preset, label = preset_for(env, record.name) if use_preset else ({}, "")
+    table = settings_of(TrainConfig).values()
+    add_settings(parser, "training", [s for s in table if s.group is None], preset=preset,
+                 preset_label=label)
+    for g in GROUPS:
+        add_settings(parser, g.title, [s for s in table if s.group == g.attr],
+                     hidden=not record.reads(g.attr), preset=preset, preset_label=label)
+    others = ", ".join(a for a in ALGORITHMS if a != record.name)
+    parser.epilog = (f"Listed: the settings --algo {record.name} reads. For those of the other "
+                     f"algorithms ({others}) add --algo NAME before --help.")
 
 
-def file_values(ns: argparse.Namespace, *classes: type) -> dict[str, Any]:
-    """Settings from --config, checked against the fields of ``classes``."""
-    path = getattr(ns, "config", None)
-    if not path:
-        return {}
-    values = load_yaml(path)
-    known = {f.name for cls in classes for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise UserError(f"config file {path} has unknown settings: {', '.join(unknown)}")
-    return values
-
-
-def _add_config_flag(parser: argparse.ArgumentParser) -> None:
+def _run_flags(parser: argparse.ArgumentParser, argv: Sequence[str], launch: bool) -> None:
+    """The flags of the commands that resolve a run."""
     parser.add_argument("--config", metavar="FILE",
-                        help="YAML file of settings (flag names with - or _); flags override it")
+                        help="YAML file of settings (flag names with - or _, flat or in their "
+                             "groups as config.yaml keeps them; - reads standard input); "
+                             "flags override it")
     parser.add_argument("--preset", action=argparse.BooleanOptionalAction, default=True,
                         help="apply the tuned settings kept for --env, if any, beneath the "
                              "config file and flags (default: on; see a3c/presets.py)")
+    if launch:
+        add_settings(parser, "launch", list(settings_of(LaunchOptions).values()))
+    add_train_settings(parser, argv)
+    add_settings(parser, "learner", list(settings_of(LearnerOptions).values()))
 
 
-def _learner_parser(sub: Any) -> None:
+def resolved(ns: argparse.Namespace) -> Resolved:
+    """The run the parsed flags describe: defaults < preset < --config file < flags."""
+    known = {n for cls in RUN_CLASSES for n in settings_of(cls)}
+    flags = {k: v for k, v in vars(ns).items() if k in known}
+    path = getattr(ns, "config", None)
+    file = file_settings(load_yaml(path), path) if path else {}
+    return resolve(flags, file=file, file_label=str(path or ""),
+                   preset=bool(getattr(ns, "preset", True)))
+
+
+def _learner_parser(sub: Any, argv: Sequence[str]) -> None:
     p = sub.add_parser("learner", help="run the learner (parameter server) of a run",
                        description="Run the learner: binds a ROUTER, holds the global model, "
                                    "decides when the run stops and writes the run folder.")
-    _add_config_flag(p)
-    add_fields(p, TrainConfig, "training")
-    add_fields(p, LearnerOptions, "learner")
+    _run_flags(p, argv, launch=False)
     p.set_defaults(func=cmd_learner)
+
+
+def _config_parser(sub: Any, argv: Sequence[str]) -> None:
+    p = sub.add_parser("config", help="print a run's resolved config and each value's source",
+                       description="Resolve defaults < preset < --config < flags as launch "
+                                   "does, print every value the algorithm reads and where it "
+                                   "came from, and start nothing.")
+    p.add_argument("--yaml", action="store_true",
+                   help="print the resolved config as YAML, a file --config accepts")
+    _run_flags(p, argv, launch=True)
+    p.set_defaults(func=cmd_config)
 
 
 def _worker_parser(sub: Any) -> None:
     p = sub.add_parser("worker", help="run worker process(es) that connect to a learner",
                        description="Run workers: each connects to the learner, receives the "
-                                   "run's config and parameters, and sends gradients.")
-    add_fields(p, WorkerOptions, "worker")
+                                   "run's config and parameters, and sends its payloads.")
+    add_settings(p, "worker", list(settings_of(WorkerOptions).values()))
     p.set_defaults(func=cmd_worker)
-
-
-def _launch_fields(p: argparse.ArgumentParser) -> None:
-    _add_config_flag(p)
-    add_fields(p, LaunchOptions, "launch")
-    add_fields(p, TrainConfig, "training")
-    add_fields(p, LearnerOptions, "learner")
 
 
 def _checkpoint_flags(p: argparse.ArgumentParser, episodes: int, seed: int) -> None:
@@ -178,7 +178,8 @@ def _play_parser(sub: Any) -> None:
     p.add_argument("--render", choices=["human"], default=None,
                    help="show the env in a window (needs a display)")
     p.add_argument("--picture", metavar="OUT.png",
-                   help="spread trading: price, position and P&L of the last episode")
+                   help="envs that draw their episodes (spread trading: price, position and "
+                        "P&L of the last episode)")
     p.set_defaults(func=cmd_play)
 
 
@@ -199,6 +200,98 @@ def _envs_parser(sub: Any) -> None:
     p = sub.add_parser("envs", help="list the env families, which are installed, examples",
                        description="The env families --env understands.")
     p.set_defaults(func=cmd_envs)
+
+
+def _keys_parser(sub: Any) -> None:
+    p = sub.add_parser("keys", help="make CURVE keys for an authenticated, encrypted run",
+                       description="Manage CURVE keys (see a3c/keys.py for the layout).")
+    keys_sub = p.add_subparsers(dest="keys_command", required=True)
+    gen = keys_sub.add_parser("generate", help="make the learner's pair and worker pairs",
+                              description="Make DIR/learner.key[_secret], "
+                                          "DIR/workers/worker-<i>.key[_secret] and the "
+                                          "learner's allowlist DIR/allowed/. Existing keys are "
+                                          "kept.")
+    gen.add_argument("dir", metavar="DIR", help="keys folder")
+    gen.add_argument("--workers", type=int, default=8, help="worker key pairs (default: 8)")
+    gen.set_defaults(func=cmd_keys)
+
+
+LAUNCH_DESCRIPTION = ("Start one learner and --workers worker processes on this machine, "
+                      "show a live status table, and stop when the run reaches "
+                      "--target-return, --total-steps or --time-limit; then evaluate.")
+
+
+def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """The ``a3c`` parser; ``argv`` decides which setting groups --help lists."""
+    parser = argparse.ArgumentParser(prog="a3c", description="Distributed asynchronous "
+                                     "actor-learner training over ZeroMQ.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _learner_parser(sub, argv)
+    _worker_parser(sub)
+    _config_parser(sub, argv)
+    _eval_parser(sub)
+    _play_parser(sub)
+    _plot_parser(sub)
+    _envs_parser(sub)
+    _keys_parser(sub)
+    launch = sub.add_parser("launch", help="start a learner and N workers and watch them",
+                            description=LAUNCH_DESCRIPTION)
+    _run_flags(launch, argv, launch=True)
+    launch.set_defaults(func=cmd_launch)
+    return parser
+
+
+def launch_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """The ``launch`` parser (the same flags as ``a3c launch``)."""
+    parser = argparse.ArgumentParser(prog="launch", description=LAUNCH_DESCRIPTION)
+    _run_flags(parser, argv, launch=True)
+    parser.set_defaults(func=cmd_launch)
+    return parser
+
+
+def cmd_learner(ns: argparse.Namespace) -> int:
+    r = resolved(ns)
+    return int(importlib.import_module("learner.main").run_learner(r.cfg, r.learner))
+
+
+def cmd_worker(ns: argparse.Namespace) -> int:
+    opts = options(WorkerOptions, {k: v for k, v in vars(ns).items()
+                                   if k in settings_of(WorkerOptions)})
+    return int(importlib.import_module("workers.worker").run_worker(opts))
+
+
+def cmd_config(ns: argparse.Namespace) -> int:
+    r = resolved(ns)
+    print(r.yaml() if ns.yaml else describe(r), end="\n" if not ns.yaml else "")
+    return 0
+
+
+def cmd_launch(ns: argparse.Namespace) -> int:
+    from a3c.launcher import launch
+
+    r = resolved(ns)
+    return launch(r.cfg, r.learner, r.launch)
+
+
+def cmd_eval(ns: argparse.Namespace) -> int:
+    from a3c.evaluate import evaluate_checkpoint
+    from a3c.models import configure_torch
+
+    configure_torch()
+
+    if ns.episodes < 1:
+        raise UserError("--episodes must be >= 1")
+    result = evaluate_checkpoint(ns.checkpoint, ns.episodes, seed=ns.seed, env=ns.env,
+                                 greedy=ns.greedy, show_table=ns.show_table)
+    table = result.pop("table")
+    if ns.json:
+        print(json.dumps(result if table is None else {**result, "table": table}))
+    else:
+        if table is not None:
+            print(table)
+        print(f"{result['env']}: {result['mean']:.2f} +/- {result['std']:.2f} over "
+              f"{result['episodes']} episodes (checkpoint {result['checkpoint']})")
+    return 0
 
 
 def cmd_play(ns: argparse.Namespace) -> int:
@@ -230,26 +323,12 @@ def cmd_plot(ns: argparse.Namespace) -> int:
 
 
 def cmd_envs(ns: argparse.Namespace) -> int:
-    from envs import FAMILIES, installed
+    from envs import FAMILIES
 
     for f in FAMILIES.values():
-        state = "installed" if installed(f.name) else f"pip install 'a3c-zmq[{f.extra}]'"
+        state = "installed" if f.installed() else f"pip install 'a3c-zmq[{f.extra}]'"
         print(f"{f.name:<8} {f.what}\n         {state}; e.g. --env {', --env '.join(f.examples)}")
     return 0
-
-
-def _keys_parser(sub: Any) -> None:
-    p = sub.add_parser("keys", help="make CURVE keys for an authenticated, encrypted run",
-                       description="Manage CURVE keys (see a3c/keys.py for the layout).")
-    keys_sub = p.add_subparsers(dest="keys_command", required=True)
-    gen = keys_sub.add_parser("generate", help="make the learner's pair and worker pairs",
-                              description="Make DIR/learner.key[_secret], "
-                                          "DIR/workers/worker-<i>.key[_secret] and the "
-                                          "learner's allowlist DIR/allowed/. Existing keys are "
-                                          "kept.")
-    gen.add_argument("dir", metavar="DIR", help="keys folder")
-    gen.add_argument("--workers", type=int, default=8, help="worker key pairs (default: 8)")
-    gen.set_defaults(func=cmd_keys)
 
 
 def cmd_keys(ns: argparse.Namespace) -> int:
@@ -264,76 +343,11 @@ def cmd_keys(ns: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="a3c", description="Distributed asynchronous "
-                                     "actor-learner training over ZeroMQ.")
-    sub = parser.add_subparsers(dest="command", required=True)
-    _learner_parser(sub)
-    _worker_parser(sub)
-    _eval_parser(sub)
-    _play_parser(sub)
-    _plot_parser(sub)
-    _envs_parser(sub)
-    _keys_parser(sub)
-    launch = sub.add_parser("launch", help="start a learner and N workers and watch them",
-                            description=LAUNCH_DESCRIPTION)
-    _launch_fields(launch)
-    launch.set_defaults(func=cmd_launch)
-    return parser
-
-
-LAUNCH_DESCRIPTION = ("Start one learner and --workers worker processes on this machine, "
-                      "show a live status table, and stop when the run reaches "
-                      "--target-return, --total-steps or --time-limit; then evaluate.")
-
-
-def cmd_learner(ns: argparse.Namespace) -> int:
-    values = file_values(ns, TrainConfig, LearnerOptions, LaunchOptions)
-    base = base_values(ns, values)
-    cfg = gather(ns, TrainConfig, values, base)
-    lopts = gather(ns, LearnerOptions, values, base)
-    return importlib.import_module("learner.main").run_learner(cfg, lopts)
-
-
-def cmd_worker(ns: argparse.Namespace) -> int:
-    opts = gather(ns, WorkerOptions, {})
-    return importlib.import_module("workers.worker").run_worker(opts)
-
-
-def cmd_launch(ns: argparse.Namespace) -> int:
-    from a3c.launcher import launch
-
-    values = file_values(ns, TrainConfig, LearnerOptions, LaunchOptions)
-    base = base_values(ns, values)
-    return launch(gather(ns, TrainConfig, values, base), gather(ns, LearnerOptions, values, base),
-                  gather(ns, LaunchOptions, values, base))
-
-
-def cmd_eval(ns: argparse.Namespace) -> int:
-    from a3c.evaluate import evaluate_checkpoint
-    from a3c.models import configure_torch
-
-    configure_torch()
-
-    if ns.episodes < 1:
-        raise UserError("--episodes must be >= 1")
-    result = evaluate_checkpoint(ns.checkpoint, ns.episodes, seed=ns.seed, env=ns.env,
-                                 greedy=ns.greedy, show_table=ns.show_table)
-    table = result.pop("table")
-    if ns.json:
-        print(json.dumps(result if table is None else {**result, "table": table}))
-    else:
-        if table is not None:
-            print(table)
-        print(f"{result['env']}: {result['mean']:.2f} +/- {result['std']:.2f} over "
-              f"{result['episodes']} episodes (checkpoint {result['checkpoint']})")
-    return 0
-
-
-def run(argv: Sequence[str] | None, parser: argparse.ArgumentParser) -> int:
-    ns = parser.parse_args(argv)
+def run(argv: Sequence[str] | None, make: Any) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    ns = make(args).parse_args(args)
     try:
-        return ns.func(ns)
+        return int(ns.func(ns))
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         return e.exit_code
@@ -343,15 +357,12 @@ def run(argv: Sequence[str] | None, parser: argparse.ArgumentParser) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``a3c`` command."""
-    return run(argv, build_parser())
+    return run(argv, build_parser)
 
 
 def launch_main(argv: Sequence[str] | None = None) -> int:
     """The ``launch`` command (the same as ``a3c launch``)."""
-    parser = argparse.ArgumentParser(prog="launch", description=LAUNCH_DESCRIPTION)
-    _launch_fields(parser)
-    parser.set_defaults(func=cmd_launch)
-    return run(argv, parser)
+    return run(argv, launch_parser)
 
 
 if __name__ == "__main__":

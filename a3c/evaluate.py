@@ -51,15 +51,15 @@ def load_model(path: str, env: str | None = None) -> tuple[Model, Any, str]:
     import torch
 
     from a3c.checkpoint import load_checkpoint
-    from a3c.config import train_config_from_dict
     from a3c.errors import UserError
     from a3c.models import build_model
+    from a3c.settings import from_dict
     from envs import env_info
 
     torch.set_num_threads(1)
     loaded = load_checkpoint(path)
     ckpt, file = loaded.payload, loaded.path
-    cfg = train_config_from_dict(ckpt["config"])
+    cfg = from_dict(ckpt["config"])
     spec = env or cfg.env
     info = env_info(spec, cfg.env_kwargs)
     model = build_model(cfg, info.observation_space, info.action_space)

@@ -17,9 +17,13 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import zmq
 import zmq.auth
+
+if TYPE_CHECKING:  # a tenth of a second to import: only the learner with --keys needs it
+    from zmq.auth.thread import ThreadAuthenticator
 
 from a3c.errors import UserError
 
@@ -90,7 +94,7 @@ def client_keys(folder: str, name: str) -> ClientKeys:
     return ClientKeys(public, secret, server_public)
 
 
-def start_authenticator(ctx: zmq.Context, keys: ServerKeys) -> object:
+def start_authenticator(ctx: zmq.Context, keys: ServerKeys) -> ThreadAuthenticator:
     """A ZAP handler thread admitting only the allowlisted worker keys (stop() it at exit)."""
     from zmq.auth.thread import ThreadAuthenticator
 

@@ -3,12 +3,18 @@
 The processes are started with the very entry points a multi-host run starts by hand
 (``a3c learner ...`` and ``a3c worker --connect ...``); the launcher only spawns, restarts,
 watches the learner's status.json and prints the end. It never imports torch.
+
+The learner gets the config the launcher resolved as one YAML document on its standard input
+(``a3c learner --config -``), the same file ``a3c config --yaml`` prints, so nothing is rebuilt
+from flags. Each worker gets its name on the wire from here (``--name``), the name the status
+table shows for it, and keeps it across restarts.
 """
 
 from __future__ import annotations
 
 import ctypes
 import dataclasses
+import os
 import signal
 import socket
 import subprocess
@@ -19,10 +25,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from a3c.config import LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions, to_argv
+from a3c.config import LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions
 from a3c.errors import UserError
+from a3c.resolve import Resolved
 from a3c.runs import RunDir, default_run_dir, read_json
+from a3c.settings import to_argv
 from a3c.status import plain_line, rich_table
+from a3c.transport import connect_address, free_port
 
 POLL_S = 0.2
 PLAIN_EVERY_S = 2.0
@@ -45,7 +54,8 @@ class Child:
     name: str
     argv: list[str]
     log_path: Path
-    proc: subprocess.Popen | None = None
+    stdin: bytes | None = None  # written to the process's standard input, then closed
+    proc: subprocess.Popen[bytes] | None = None
     log: IO[bytes] | None = None
     restarts: deque[float] = field(default_factory=deque)
     restart_at: float | None = None
@@ -53,8 +63,16 @@ class Child:
     def start(self) -> None:
         self.log = open(self.log_path, "ab")
         self.proc = subprocess.Popen(self.argv, stdout=self.log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True,
+                                     stdin=subprocess.DEVNULL if self.stdin is None
+                                     else subprocess.PIPE, start_new_session=True,
                                      preexec_fn=_parent_death_signal)
+        if self.stdin is not None:
+            assert self.proc.stdin is not None
+            try:
+                self.proc.stdin.write(self.stdin)
+                self.proc.stdin.close()
+            except BrokenPipeError:  # it died at once: its log and exit code say why
+                pass
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
@@ -71,23 +89,6 @@ class Child:
         if self.log is not None:
             self.log.close()
             self.log = None
-
-
-def free_port() -> int:
-    """A TCP port free on loopback right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def connect_address(bind: str) -> str:
-    """Where local workers reach a learner bound at ``bind``."""
-    if bind.startswith("ipc://"):
-        return bind
-    host, port = bind[6:].rsplit(":", 1)
-    if host in ("*", "0.0.0.0", "[::]", "::"):
-        host = "127.0.0.1"
-    return f"tcp://{host}:{port}"
 
 
 class Launcher:
@@ -109,11 +110,17 @@ class Launcher:
         self.run.logs.mkdir(parents=True, exist_ok=True)
         self.lopts = dataclasses.replace(lopts, bind=bind, run_dir=str(self.run.path))
         py = [sys.executable, "-m", "a3c.cli"]
-        self.learner = Child("learner", [*py, "learner", *to_argv(cfg), *to_argv(self.lopts)],
-                             self.run.logs / "learner.log")
+        config = Resolved(cfg, self.lopts).yaml().encode()
+        self.learner = Child("learner", [*py, "learner", "--config", "-", "--no-preset"],
+                             self.run.logs / "learner.log", stdin=config)
         self.workers = []
+        self.names: list[str] = []  # each worker's identity on the wire, made here alone
+        host = socket.gethostname()
         for i in range(opts.workers):
-            wopts = WorkerOptions(connect=connect_address(bind), index=i, keys=lopts.keys)
+            name = f"{host}-{os.getpid()}-{i}"
+            wopts = WorkerOptions(connect=connect_address(bind), index=i, name=name,
+                                  keys=lopts.keys)
+            self.names.append(name)
             self.workers.append(Child(f"worker-{i}", [*py, "worker", *to_argv(wopts)],
                                       self.run.logs / f"worker-{i}.log"))
         self.interrupts = 0
@@ -145,15 +152,14 @@ class Launcher:
         return self._report()
 
     def _processes(self) -> dict[str, str]:
-        """Worker name as the learner knows it (host-pid-index) -> process state."""
-        host = socket.gethostname()
+        """Worker name (as the learner knows it: the one given here) -> process state."""
         out = {}
-        for i, w in enumerate(self.workers):
+        for name, w in zip(self.names, self.workers, strict=True):
             if w.proc is not None:
                 state = "running" if w.alive() else f"exited {w.proc.returncode}"
                 if w.restart_at is not None:
                     state = "restarting"
-                out[f"{host}-{w.proc.pid}-{i}"] = state
+                out[name] = state
         return out
 
     def _supervise(self) -> None:

@@ -20,17 +20,22 @@ import numpy as np
 import torch
 
 
+def discounted_scan(x: np.ndarray, carry: np.ndarray) -> np.ndarray:
+    """y[t] = x[t] + carry[t] * y[t+1] backwards over the first axis, y[T] = 0: the recursion
+    of GAE, V-trace and discounted returns, with ``carry`` 0 where an episode ends."""
+    out = np.empty_like(x)
+    last = np.zeros_like(x[0])
+    for t in range(x.shape[0] - 1, -1, -1):
+        last = x[t] + carry[t] * last
+        out[t] = last
+    return out
+
+
 def gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray,
         terminated: np.ndarray, dones: np.ndarray, gamma: float, lam: float) -> np.ndarray:
     """Generalized advantage estimates [T, N]; ``lam=1`` gives n-step returns minus values."""
     deltas = rewards + gamma * (1.0 - terminated) * next_values - values
-    carry = gamma * lam * (1.0 - dones)
-    adv = np.empty_like(deltas)
-    last = np.zeros_like(deltas[0])
-    for t in range(deltas.shape[0] - 1, -1, -1):
-        last = deltas[t] + carry[t] * last
-        adv[t] = last
-    return adv
+    return discounted_scan(deltas, gamma * lam * (1.0 - dones))
 
 
 def n_step_returns(rewards: np.ndarray, next_values: np.ndarray, terminated: np.ndarray,
@@ -45,6 +50,42 @@ def n_step_returns(rewards: np.ndarray, next_values: np.ndarray, terminated: np.
         last = rewards[t] + gamma * (1.0 - terminated[t]) * following
         out[t] = last
     return out
+
+
+def vtrace(log_rhos: np.ndarray, rewards: np.ndarray, values: np.ndarray,
+           next_values: np.ndarray, terminated: np.ndarray, dones: np.ndarray, gamma: float,
+           rho_bar: float = 1.0, c_bar: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """V-trace value targets and policy-gradient advantages [T, N] (Espeholt et al. 2018).
+
+    ``log_rhos`` are log pi(a|s) - log mu(a|s): the learner's (target) policy against the
+    behaviour policy that acted. ``values`` and ``next_values`` are the learner's own, in the
+    layout of ``gae``. With rho_t = min(rho_bar, pi/mu) and c_t = min(c_bar, pi/mu):
+
+        delta_t = rho_t (r_t + gamma (1 - terminated_t) V(x_{t+1}) - V(x_t))
+        v_t - V(x_t) = delta_t + gamma c_t (1 - done_t) (v_{t+1} - V(x_{t+1}))
+        advantage_t = rho_t (r_t + gamma (1 - terminated_t) v_{t+1} - V(x_t))
+
+    where v_{t+1} is the next state's target inside an episode and V of the real next
+    observation at an episode's end or the rollout's (a truncation bootstraps from it). On
+    policy (``log_rhos`` 0, both bars >= 1) the targets are the n-step returns and the
+    advantages those of ``gae`` with lambda 1.
+    """
+    ratio = np.exp(log_rhos)
+    rhos = np.minimum(rho_bar, ratio)
+    cs = np.minimum(c_bar, ratio)
+    discount = gamma * (1.0 - terminated)
+    deltas = rhos * (rewards + discount * next_values - values)
+    acc = discounted_scan(deltas, gamma * cs * (1.0 - dones))
+    following = np.concatenate([acc[1:], np.zeros_like(acc[:1])]) * (1.0 - dones)
+    advantages = rhos * (rewards + discount * (next_values + following) - values)
+    return values + acc, advantages
+
+
+def episode_returns(rewards: np.ndarray, dones: np.ndarray, gamma: float) -> np.ndarray:
+    """Discounted returns to the end of each episode [T, N], G_t = r_t + gamma G_{t+1}, cut
+    where an episode ends (the vanilla policy gradient's, with no bootstrap: only steps of
+    episodes that ended within the array are meaningful)."""
+    return discounted_scan(rewards, gamma * (1.0 - dones))
 
 
 def actor_critic_loss(logits: torch.Tensor, values: torch.Tensor, actions: torch.Tensor,

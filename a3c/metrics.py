@@ -32,6 +32,7 @@ COLUMNS = (
     "losses/approx_kl",  # ppo
     "losses/clipfrac",
     "losses/kl_coef",
+    "losses/rho_mean",  # impala: mean importance weight pi/mu of the rollouts' actions
     "losses/td_loss",  # dqn
     "losses/q_mean",
     "losses/replay_size",

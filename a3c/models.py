@@ -16,13 +16,13 @@ action values set ``greedy_only``.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
+from a3c.config import CNN_KINDS, PIXEL_NORMS, TrainConfig
 from a3c.errors import UserError
 
 State = tuple[torch.Tensor, torch.Tensor] | None
@@ -94,8 +94,7 @@ CNNS = {
     "nature": ([(32, 8, 4), (64, 4, 2), (64, 3, 1)], 512),  # the Nature DQN network
     "minatar": ([(16, 3, 1)], 128),  # the MinAtar paper's network for 10x10xC
 }
-CNN_CHOICES = ("auto", *CNNS)
-PIXEL_NORMS = ("scale", "frame")
+assert set(CNN_KINDS) == {"auto", *CNNS}, "a3c.config.CNN_KINDS names the CNNs here"
 
 
 # ``frame``: the std of a nearly uniform screen (a fade, a blank frame) is floored at about
@@ -205,6 +204,11 @@ class ActorCritic(nn.Module):
     def recurrent(self) -> bool:
         return self.core is not None
 
+    @property
+    def lstm_size(self) -> int:
+        """The LSTM core's hidden size (0: no core)."""
+        return self.core.hidden_size if self.core is not None else 0
+
     def initial_state(self, n: int) -> State:
         """Zero LSTM state for ``n`` envs (None without a core)."""
         if self.core is None:
@@ -312,22 +316,43 @@ def _n_actions(action_space: gym.Space) -> int:
     return int(action_space.n)
 
 
-def build_model(cfg: Any, obs_space: gym.Space, action_space: gym.Space) -> Model:
-    """The model ``cfg.algo`` learns, for these spaces (``cfg``: a TrainConfig)."""
-    if cfg.algo == "qlearn":
-        if not isinstance(obs_space, gym.spaces.Discrete):
-            raise UserError(f"qlearn needs a discrete observation space, not {obs_space}")
-        return QTable(int(obs_space.n), _n_actions(action_space))
-    if cfg.algo == "dqn":
-        if cfg.lstm:
-            raise UserError("dqn has no recurrent variant here; drop --lstm")
-        return QNetwork(make_encoder(obs_space, cfg.hidden, nn.ReLU, cfg.cnn, cfg.pixel_norm),
-                        _n_actions(action_space), cfg.dueling)
-    return actor_critic(obs_space, action_space, hidden=cfg.hidden, lstm=cfg.lstm,
-                        lstm_size=cfg.lstm_size, cnn=cfg.cnn,
-                        shared_encoder=cfg.shared_encoder, pixel_norm=cfg.pixel_norm)
+# The model builders the algorithm records name (a3c.algorithms): builder(cfg, obs, act).
+
+def actor_critic_model(cfg: TrainConfig, obs_space: gym.Space,
+                       action_space: gym.Space) -> ActorCritic:
+    """Policy and value heads (a3c, a2c, ppo, impala, pg)."""
+    m = cfg.model
+    return actor_critic(obs_space, action_space, hidden=m.hidden, lstm=m.lstm,
+                        lstm_size=m.lstm_size, cnn=m.cnn, shared_encoder=m.shared_encoder,
+                        pixel_norm=m.pixel_norm)
 
 
-def signature_extra(cfg: Any, obs_space: gym.Space, action_space: gym.Space) -> dict[str, Any]:
+def q_network_model(cfg: TrainConfig, obs_space: gym.Space, action_space: gym.Space) -> QNetwork:
+    """Action values over a ReLU encoder (dqn)."""
+    m = cfg.model
+    if m.lstm:
+        raise UserError(f"{cfg.algo} has no recurrent variant here; drop --lstm")
+    return QNetwork(make_encoder(obs_space, m.hidden, nn.ReLU, m.cnn, m.pixel_norm),
+                    _n_actions(action_space), cfg.dqn.dueling)
+
+
+def q_table_model(cfg: TrainConfig, obs_space: gym.Space, action_space: gym.Space) -> QTable:
+    """A table of action values over discrete states (qlearn)."""
+    if not isinstance(obs_space, gym.spaces.Discrete):
+        raise UserError(f"{cfg.algo} needs a discrete observation space, not {obs_space}")
+    return QTable(int(obs_space.n), _n_actions(action_space))
+
+
+def build_model(cfg: TrainConfig, obs_space: gym.Space, action_space: gym.Space) -> Model:
+    """The model ``cfg.algo`` learns, for these spaces (its record names the builder)."""
+    from a3c.algorithms import algorithm, load
+
+    builder = load(algorithm(cfg.algo).model)
+    model: Model = builder(cfg, obs_space, action_space)
+    return model
+
+
+def signature_extra(cfg: TrainConfig, obs_space: gym.Space,
+                    action_space: gym.Space) -> dict[str, str]:
     """What besides parameter shapes names a model: the algorithm and the spaces."""
     return {"algo": cfg.algo, "obs": str(obs_space), "act": str(action_space)}

@@ -19,7 +19,7 @@ class Episode:
     ret: float = 0.0
     length: int = 0
     states: list[int] = field(default_factory=list)  # discrete observations (FrozenLake)
-    trades: list[dict[str, Any]] = field(default_factory=list)  # spread trading, per step
+    trace: list[dict[str, Any]] = field(default_factory=list)  # per step, for --picture
     lake: str = ""  # FrozenLake: the map with the path taken (see lake_path)
 
 
@@ -69,7 +69,7 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
 
     from a3c.evaluate import load_model
     from a3c.stepper import sample_actions
-    from envs import family_of, make_env
+    from envs import family, make_env
 
     if episodes < 1:
         raise UserError("--episodes must be >= 1")
@@ -77,10 +77,14 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
         raise UserError("--render human needs a display (none here); record with --video")
     model, cfg, _ = load_model(checkpoint, env)
     spec = env or cfg.env
-    family = family_of(spec)
+    fam = family(spec)
     kwargs = dict(cfg.env_kwargs)
-    if video and family == "trading":
-        raise UserError("the spread-trading env has no frames: use --picture out.png")
+    if video and not fam.frames:
+        hint = ": use --picture out.png" if fam.picture is not None else ""
+        raise UserError(f"{spec} has no frames to record{hint}")
+    if picture and fam.picture is None:
+        raise UserError(f"--picture: {spec} draws no picture of its episodes (the {fam.name} "
+                        "family has none; record frames with --video)")
     if render == "human":
         kwargs["render_mode"] = "human"
     elif video:
@@ -113,9 +117,8 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
                 ep.length += 1
                 if isinstance(obs, (int, np.integer)):
                     ep.states.append(int(obs))
-                if family == "trading":
-                    bid, ask = _spread_now(e)
-                    ep.trades.append({**info, "bid": bid, "ask": ask, "reward": float(reward)})
+                if picture and fam.trace is not None:
+                    ep.trace.append(fam.trace(e, info, float(reward)))
                 if writer is not None:
                     writer.add(_frame(e))
                 if terminated or truncated:
@@ -125,8 +128,8 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
         e.close()
         if writer is not None:
             writer.close()
-    if picture and family == "trading":
-        trading_png(out[-1], picture)
+    if picture and fam.picture is not None:
+        fam.picture(out[-1].trace, picture)
     if out[-1].states:
         out[-1].lake = lake_path(spec, cfg.env_kwargs, out[-1].states)
     return out
@@ -137,13 +140,6 @@ def _frame(env: Any) -> np.ndarray:
     if frame is None:
         raise UserError("this env renders no frames (render_mode=rgb_array gave nothing)")
     return np.asarray(frame)
-
-
-def _spread_now(env: Any) -> tuple[float, float]:
-    from envs.trading import spread_quote
-
-    t = env.unwrapped
-    return spread_quote(t.history[-1], t.coefficients)
 
 
 def lake_path(env_spec: str, env_kwargs: dict[str, Any], states: list[int]) -> str:
@@ -165,35 +161,3 @@ def lake_path(env_spec: str, env_kwargs: dict[str, Any], states: list[int]) -> s
             cells.append("*" if r * cols + c in seen and ch in "SF" else ch)
         lines.append(" ".join(cells))
     return "\n".join(lines)
-
-
-def trading_png(ep: Episode, path: str) -> None:
-    """Spread price (bid/ask), position and cumulative P&L of one episode, as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    steps = np.arange(len(ep.trades))
-    bid = np.array([t["bid"] for t in ep.trades])
-    ask = np.array([t["ask"] for t in ep.trades])
-    pos = np.array([{"flat": 0, "long": 1, "short": -1}[t["position"]] for t in ep.trades])
-    pnl = np.cumsum([t["reward"] for t in ep.trades])
-    fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
-    axes[0].plot(steps, bid, label="bid")
-    axes[0].plot(steps, ask, label="ask")
-    for name, marker, color in (("buy", "^", "green"), ("sell", "v", "red")):
-        at = [i for i, t in enumerate(ep.trades) if t["action"] == name]
-        axes[0].scatter(at, bid[at], marker=marker, color=color, label=name, zorder=3)
-    axes[0].set_ylabel("spread price")
-    axes[0].legend(loc="upper right")
-    axes[1].step(steps, pos, where="post")
-    axes[1].set_yticks([-1, 0, 1], ["short", "flat", "long"])
-    axes[1].set_ylabel("position")
-    axes[2].plot(steps, pnl)
-    axes[2].set_ylabel("cumulative reward")
-    axes[2].set_xlabel("step")
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)

@@ -1,9 +1,11 @@
 """Per-env, per-algorithm hyperparameter presets, as rl-baselines3-zoo keeps them.
 
 A preset sits between the dataclass defaults and the user's own settings:
-defaults < preset for (--env, --algo) < --config file < flags. ``--no-preset`` skips it. The
-defaults themselves are the A3C paper's; a preset records what was measured to work best for
-one env and algorithm with ``launch --workers 2`` on 2 cores (scripts/bench_cartpole.py).
+defaults < preset for (--env, --algo) < --config file < flags. ``--no-preset`` skips it. A
+preset records what was measured to work best for one env and algorithm with ``launch
+--workers 2`` on 2 cores (scripts/bench_cartpole.py). Where no preset names the env, its
+family's record (``envs.families``) may hold one; for families of 84x84 pixel frames it sits
+on top of the pixel preset of the algorithm here.
 """
 
 from __future__ import annotations
@@ -18,6 +20,15 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
                              "total_steps": 1_000_000},
     ("CartPole-v1", "a2c"): {"envs_per_worker": 32, "t_max": 5, "lr": 1e-2, "entropy_coef": 0.0,
                              "total_steps": 1_000_000},
+    # IMPALA with A3C's settings: solved in 110k-162k env steps, 2.1-2.9 s (seeds 1-5)
+    ("CartPole-v1", "impala"): {"envs_per_worker": 32, "t_max": 5, "lr": 1e-2,
+                                "entropy_coef": 0.0, "total_steps": 1_000_000},
+    # REINFORCE as the seed's chapter 2 trains it, with Adam at 1e-2 (as Spinning Up's VPG on
+    # CartPole): one gradient per 8 whole episodes per worker, solved in 37k-79k env steps,
+    # 0.8-1.5 s (seeds 1-7). With --baseline, also --no-shared-encoder: a value head regressed
+    # on returns of up to 100 beside the policy on one encoder slowed it 4-5 times.
+    ("CartPole-v1", "pg"): {"envs_per_worker": 8, "lr": 1e-2, "optimizer": "adam",
+                            "entropy_coef": 0.0, "total_steps": 1_000_000},
     # rl-baselines3-zoo's PPO for CartPole-v1 (8 envs, 32 steps, 20 epochs over one batch of
     # 256, lambda 0.8, gamma 0.98, lr 1e-3 annealed), split over two workers, with its 0.5
     # gradient clipping and, as SB3's MlpPolicy, separate policy and value networks. Rollouts
@@ -45,10 +56,10 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
                                   "total_steps": 500_000, "target_window": 100},
 }
 
-# Per family (envs.family_of), where no env-specific preset exists. Pixels: the A3C paper's
-# CNN with an LSTM(256) core for the actor-critics; the Nature CNN on 4 stacked frames for DQN.
-# RMSProp as OpenAI's A2C uses it on Atari (eps 1e-5: with the per-sample mean loss the
-# paper's eps 0.1 inside the square root shrinks the small CNN gradients to nothing).
+# Pixels (the families whose records say ``pixel``): the A3C paper's CNN with an LSTM(256) core
+# for the actor-critics; the Nature CNN on 4 stacked frames for DQN. RMSProp as OpenAI's A2C
+# uses it on Atari (eps 1e-5: with the per-sample mean loss the paper's eps 0.1 inside the
+# square root shrinks the small CNN gradients to nothing).
 _RMS = {"lr": 7e-4, "rms_eps": 1e-5, "max_grad_norm": 0.5, "entropy_coef": 0.01}
 _PIXEL = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16,
           "total_steps": 10_000_000, "target_window": 10}
@@ -59,12 +70,6 @@ _PIXEL = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16,
 # standardization with eps outside had after 100. t_max 5 over 16 envs: baselines' A2C
 # batch of 80, four times the updates of 20-step rollouts.
 _PIXEL_AC = {**_PIXEL, "rms_eps_inside": False, "pixel_norm": "frame", "t_max": 5}
-# Atari: 20-step rollouts (as pytorch-a3c's). With Pong cropped to its playing field
-# (envs.atari.CROPS), A3C reached +18 in 6.5, 7.0 and 8.4 minutes on 2 cores (seeds 2, 3
-# and 1, scripts/bench_pong.py) at 4,070-4,120 frames/s per core; 5-step rollouts reached
-# it in 8.2 minutes with seed 1 but only +13 in 25 with seed 2, at 3,430-3,460 frames/s per
-# core. Uncropped, the static score and bars stalled it at -20 (tests/catch_env.py).
-_ATARI_AC = {**_PIXEL_AC, "t_max": 20}
 _PIXEL_PPO = {**_PIXEL, "t_max": 128, "epochs": 4, "minibatches": 4, "lr": 2.5e-4,
               "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5, "gae_lambda": 0.95}
 _PIXEL_DQN = {"env_kwargs": {"frame_stack": 4}, "cnn": "nature", "envs_per_worker": 4,
@@ -73,34 +78,29 @@ _PIXEL_DQN = {"env_kwargs": {"frame_stack": 4}, "cnn": "nature", "envs_per_worke
               "replay_ratio": 8.0, "target_update": 1000, "eps_end": 0.01,
               "eps_fraction": 0.1, "n_step": 3, "max_grad_norm": 10.0,
               "total_steps": 10_000_000, "target_window": 10}
-FAMILY_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
-    **{(fam, algo): _PIXEL_AC for fam in ("doom", "mario", "retro") for algo in ("a3c", "a2c")},
-    ("atari", "a3c"): _ATARI_AC,
-    ("atari", "a2c"): _ATARI_AC,
-    **{(fam, "ppo"): _PIXEL_PPO for fam in ("atari", "doom", "mario", "retro")},
-    **{(fam, "dqn"): _PIXEL_DQN for fam in ("atari", "doom", "mario", "retro")},
-    # ViZDoom's scenarios are short and easy next to Atari: explore over 50k steps, not 1M,
-    # and learn from 4 sampled transitions per env step (the CPU learner bounds the rate)
-    ("doom", "dqn"): {**_PIXEL_DQN, "total_steps": 500_000, "learning_starts": 5_000,
-                      "replay_ratio": 4.0, "target_update": 500},
-    # the spread-trading env: a small MLP, a short horizon (the signal turns every few steps)
-    ("trading", "dqn"): {"hidden": [64, 64], "envs_per_worker": 8, "t_max": 16, "lr": 1e-3,
-                         "lr_anneal": False, "optimizer": "adam", "gamma": 0.9,
-                         "buffer_size": 50_000, "learning_starts": 1000, "replay_ratio": 4.0,
-                         "target_update": 500, "eps_fraction": 0.2, "eps_end": 0.02,
-                         "total_steps": 300_000, "max_grad_norm": 10.0,
-                         "target_window": 100},
-    # MinAtar: the small CNN without a core, short rollouts over many envs
-    ("minatar", "a3c"): {**_RMS, "envs_per_worker": 16, "t_max": 5, "total_steps": 5_000_000},
-    ("minatar", "a2c"): {**_RMS, "envs_per_worker": 16, "t_max": 5, "total_steps": 5_000_000},
+PIXEL_PRESETS: dict[str, dict[str, Any]] = {
+    "a3c": _PIXEL_AC, "a2c": _PIXEL_AC, "impala": _PIXEL_AC, "ppo": _PIXEL_PPO,
+    "dqn": _PIXEL_DQN,
 }
 
 
-def preset_for(env: str, algo: str) -> dict[str, Any]:
-    """The preset settings for ``env`` and ``algo``, else for its family (empty: none)."""
-    from envs import family_of
+def _copy(values: dict[str, Any]) -> dict[str, Any]:
+    return {k: (dict(v) if isinstance(v, dict) else list(v) if isinstance(v, list) else v)
+            for k, v in values.items()}
+
+
+def preset_for(env: str, algo: str) -> tuple[dict[str, Any], str]:
+    """The preset settings for ``env`` and ``algo`` and where they come from ('' and {}: none).
+
+    An env's own preset wins; else its family's, on top of the pixel preset for pixel
+    families."""
+    from envs import family
 
     if (env, algo) in PRESETS:
-        return dict(PRESETS[(env, algo)])
-    return {k: (dict(v) if isinstance(v, dict) else v)
-            for k, v in FAMILY_PRESETS.get((family_of(env), algo), {}).items()}
+        return _copy(PRESETS[(env, algo)]), f"preset {env}/{algo}"
+    fam = family(env)
+    base = PIXEL_PRESETS.get(algo, {}) if fam.pixel else {}
+    own = fam.presets.get(algo, {})
+    if not base and not own:
+        return {}, ""
+    return _copy({**base, **own}), f"preset {fam.name}/{algo}"

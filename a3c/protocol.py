@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeGuard
 
 import msgpack
 import numpy as np
@@ -161,7 +161,7 @@ def decode(frames: Sequence[Any], *, max_bytes: int = DEFAULT_MAX_BYTES,
     specs = header.get("t", [])
     if not isinstance(run_id, str) or not isinstance(worker_id, str):
         raise ProtocolError("header", "run id and worker id must be strings")
-    if not (_is_int(seq) and _is_int(pver) and seq >= 0 and pver >= 0):  # type: ignore[operator]
+    if not (_is_int(seq) and _is_int(pver) and seq >= 0 and pver >= 0):
         raise ProtocolError("header", "sequence number and version must be non-negative integers")
     if not isinstance(body, dict) or not isinstance(specs, list):
         raise ProtocolError("header", "body must be a map and tensor specs a list")
@@ -175,11 +175,11 @@ def decode(frames: Sequence[Any], *, max_bytes: int = DEFAULT_MAX_BYTES,
         if name in tensors:
             raise ProtocolError("header", f"tensor {name!r} twice")
         tensors[name] = arr
-    return Message(kind=kind, run_id=run_id, worker_id=worker_id, seq=int(seq),  # type: ignore[arg-type]
-                   version=int(pver), body=body, tensors=tensors, nbytes=total)  # type: ignore[arg-type]
+    return Message(kind=kind, run_id=run_id, worker_id=worker_id, seq=seq, version=pver,
+                   body=body, tensors=tensors, nbytes=total)
 
 
-def _is_int(x: Any) -> bool:
+def _is_int(x: Any) -> TypeGuard[int]:
     return isinstance(x, int) and not isinstance(x, bool)
 
 

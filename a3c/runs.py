@@ -12,7 +12,6 @@ runs/<name>/
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import re
@@ -95,7 +94,7 @@ class RunDir:
         return (self.summary.exists() or self.metrics.exists()
                 or (self.checkpoints.is_dir() and any(self.checkpoints.iterdir())))
 
-    def create(self, config: dict[str, Any]) -> None:
+    def create(self, config_yaml: str) -> None:
         """Make the folders and write the resolved config; refuse to overwrite a run."""
         if self.holds_run():
             raise UserError(f"{self.path} already holds a run; pass a new --run-dir")
@@ -104,14 +103,4 @@ class RunDir:
             self.logs.mkdir(exist_ok=True)
         except OSError as e:
             raise UserError(f"cannot create run folder {self.path}: {e.strerror}") from None
-        import yaml
-
-        atomic_write(self.config, yaml.safe_dump(config, sort_keys=False).encode())
-
-
-def config_dict(*objs: Any) -> dict[str, Any]:
-    """Merge dataclass configs into one plain dict (for config.yaml and checkpoints)."""
-    out: dict[str, Any] = {}
-    for obj in objs:
-        out.update(dataclasses.asdict(obj))
-    return out
+        atomic_write(self.config, config_yaml.encode())

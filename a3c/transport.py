@@ -1,4 +1,5 @@
-"""Socket helpers shared by the learner and the workers: creation, options, send, receive.
+"""Socket helpers shared by the learner and the workers: addresses, creation, options, send,
+receive.
 
 Every socket closes with LINGER 0 so that a process never hangs on exit waiting to flush,
 and every receive is preceded by a poll with a timeout (see the callers).
@@ -6,6 +7,7 @@ and every receive is preceded by a poll with a timeout (see the callers).
 
 from __future__ import annotations
 
+import socket
 from typing import Any
 
 import zmq
@@ -18,6 +20,42 @@ from a3c.protocol import Message, encode
 # a request and a heartbeat in flight, so a small bound costs nothing and caps the memory a
 # flooding peer can pin to HIGH_WATER_MARK x the message size limit.
 HIGH_WATER_MARK = 16
+
+
+def check_address(address: str, what: str) -> None:
+    """Accept tcp://host:port (port may be '*' when binding) and ipc:// addresses."""
+    if address.startswith("ipc://") and len(address) > 6:
+        return
+    if not address.startswith("tcp://") or ":" not in address[6:]:
+        raise UserError(f"{what} must look like tcp://HOST:PORT, got {address!r}")
+    port = address.rsplit(":", 1)[1]
+    if port != "*" and not (port.isdigit() and 0 < int(port) < 65536):
+        raise UserError(f"{what} has a bad port {port!r} (1-65535)")
+
+
+def is_loopback(address: str) -> bool:
+    """True when a tcp:// address names the loopback interface (or for ipc://)."""
+    if address.startswith("ipc://"):
+        return True
+    host = address[6:].rsplit(":", 1)[0].strip("[]")
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
+def connect_address(bind: str) -> str:
+    """Where local workers reach a learner bound at ``bind``."""
+    if bind.startswith("ipc://"):
+        return bind
+    host, port = bind[6:].rsplit(":", 1)
+    if host in ("*", "0.0.0.0", "[::]", "::"):
+        host = "127.0.0.1"
+    return f"tcp://{host}:{port}"
+
+
+def free_port() -> int:
+    """A TCP port free on loopback right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def _socket(ctx: zmq.Context, kind: int, max_bytes: int) -> zmq.Socket:

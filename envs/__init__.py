@@ -16,6 +16,10 @@ spec                      family                                      pip extra
 ``pkg.module:Factory``    a user's class or function returning an env (yours)
 ========================  ==========================================  ============
 
+Each family is one record (``envs.families.Family``) registered by its own module; everything
+here loops over the records. A new family is its module, one ``register_family`` call, and an
+import below.
+
 Pixel observations are [C, 84, 84] uint8 (C = 1, or k with ``frame_stack``: k).
 ``training=False`` (evaluation, play) leaves out what only training wants: Atari's episodic
 life and reward clipping, reward scaling. Family envs record episode statistics below those
@@ -33,13 +37,6 @@ step out of the loss).
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
-import json
-import os
-import re
-import sys
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,41 +44,15 @@ import gymnasium as gym
 from gymnasium.vector import AutoresetMode
 
 from a3c.errors import UserError
+from envs.families import FAMILIES, Family, family_for
 
+# isort: off
+# Each module registers its family; this order is that of `a3c envs`.
+from envs import registered, atari, minatar, doom, mario, retro, trading, custom  # noqa: F401
+# isort: on
 
-@dataclass(frozen=True)
-class Family:
-    name: str
-    what: str
-    extra: str | None  # the pip extra that installs it
-    modules: tuple[str, ...]  # what must import
-    examples: tuple[str, ...]
-    one_per_process: bool = False
-
-
-FAMILIES = {f.name: f for f in (
-    Family("gym", "registered gymnasium ids, as they are", None, ("gymnasium",),
-           ("CartPole-v1", "FrozenLake-v1", "LunarLander-v3")),
-    Family("atari", "Atari 2600 via ale-py, DeepMind preprocessing", "atari", ("ale_py",),
-           ("PongNoFrameskip-v4", "ALE/Pong-v5", "ALE/Breakout-v5")),
-    Family("minatar", "MinAtar miniature Atari games", "minatar", ("minatar",),
-           ("MinAtar/Breakout-v1", "MinAtar/SpaceInvaders-v1")),
-    Family("doom", "ViZDoom scenarios", "doom", ("vizdoom",),
-           ("VizdoomBasic-v1", "VizdoomDefendCenter-v1")),
-    Family("mario", "Super Mario Bros. (gym-super-mario-bros on nes-py)", "mario",
-           ("gym_super_mario_bros", "nes_py"),
-           ("mario:SuperMarioBros-1-1-v0", "mario:SuperMarioBros-v0")),
-    Family("retro", "stable-retro console games", "retro", ("stable_retro",),
-           ("retro:Airstriker-Genesis-v0", "retro:SonicTheHedgehog-Genesis-v0"),
-           one_per_process=True),
-    Family("trading", "market-making spread trading (this project's)", None, (),
-           ("trading:spread", "SpreadTrading-v0")),
-    Family("custom", "your own env: a class or function returning a gymnasium env", None, (),
-           ("mypackage.envs:MyEnv",)),
-)}
-
-PREFIXES = ("mario", "retro", "trading")
-_FACTORY = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
+__all__ = ["FAMILIES", "EnvInfo", "Family", "check_spec", "env_info", "family", "family_of",
+           "frame_stack", "installed", "make_env", "make_vec_env", "one_per_process"]
 
 
 @dataclass
@@ -95,141 +66,45 @@ class EnvInfo:
     frame_stack: int = 1  # frames stacked along the first axis (1: none)
 
 
+def family(spec: str) -> Family:
+    """The family record of a spec string, from its text alone (imports nothing)."""
+    return family_for(spec)
+
+
 def family_of(spec: str) -> str:
-    """The family of a spec string, from its text alone (imports nothing)."""
-    prefix, sep, _ = spec.partition(":")
-    if sep and prefix in PREFIXES:
-        return prefix
-    if spec == "SpreadTrading-v0":
-        return "trading"
-    if sep and _FACTORY.match(spec):
-        return "custom"
-    if spec.startswith("ALE/") or "NoFrameskip" in spec:
-        return "atari"
-    if spec.startswith("MinAtar/"):
-        return "minatar"
-    if spec.startswith("Vizdoom"):
-        return "doom"
-    return "gym"
+    """The name of the family of a spec string."""
+    return family_for(spec).name
 
 
-def installed(family: str) -> bool:
+def installed(name: str) -> bool:
     """Whether a family's packages are installed (found, not imported)."""
-    return all(importlib.util.find_spec(m) is not None for m in FAMILIES[family].modules)
+    return FAMILIES[name].installed()
 
 
-def _need(family: str) -> None:
-    f = FAMILIES[family]
-    for module in f.modules:
-        if importlib.util.find_spec(module) is None:
-            raise UserError(f"{f.what} need the {module} package: pip install "
-                            f"'a3c-zmq[{f.extra}]'")
-
-
-def check_spec(spec: str) -> str:
+def check_spec(spec: str) -> Family:
     """The family of ``spec``; a UserError when it names nothing that can be made."""
-    family = family_of(spec)
-    if family in ("atari", "minatar", "doom", "mario", "retro"):
-        _need(family)
-    if family in ("atari", "minatar", "doom", "gym"):
-        _register(family)
+    fam = family_for(spec)
+    fam.need()
+    if fam.register_ids is not None:
+        fam.register_ids()
         try:
             gym.spec(spec)
         except gym.error.Error as e:
             hint = ""
-            if family == "gym":
-                hint = (" (families: ALE/..., MinAtar/..., Vizdoom..., mario:..., retro:..., "
-                        "trading:spread, or pkg.module:Factory)")
+            if fam.priority == max(f.priority for f in FAMILIES.values()):  # the catch-all
+                others = [f.examples[0] for f in FAMILIES.values() if f is not fam]
+                hint = f" (other families: {', '.join(others)})"
             raise UserError(f"unknown env {spec!r}: {e}{hint}") from None
-    return family
-
-
-def _register(family: str) -> None:
-    if family == "atari":
-        from envs import atari
-
-        atari.register()
-    elif family == "minatar":
-        from envs import minatar
-
-        minatar.register()
-    elif family == "doom":
-        from envs import doom
-
-        doom.register()
-
-
-def _import_here(module_name: str) -> Any:
-    """Import a module, also from the current folder (``python -m`` looks there, console
-    scripts such as ``launch`` do not): ``--env mygame:make`` next to ``mygame.py``."""
-    try:
-        return importlib.import_module(module_name)
-    except ModuleNotFoundError as e:
-        here = os.getcwd()
-        top = module_name.split(".")[0]
-        if e.name != top or here in sys.path or "" in sys.path:
-            raise
-        sys.path.append(here)
-        return importlib.import_module(module_name)
-
-
-def _factory(spec: str) -> Callable[..., gym.Env]:
-    module_name, _, attr = spec.partition(":")
-    try:
-        module = _import_here(module_name)
-    except ImportError as e:
-        raise UserError(f"--env {spec}: cannot import {module_name}: {e}") from None
-    factory = getattr(module, attr, None)
-    if factory is None:
-        # gymnasium's own "module:EnvId" form: importing the module registered the id
-        try:
-            gym.spec(attr)
-        except gym.error.Error:
-            raise UserError(f"--env {spec}: {module_name} has no {attr}") from None
-        return lambda **kw: gym.make(attr, **kw)
-    if not callable(factory):
-        raise UserError(f"--env {spec}: {attr} is not a class or function")
-    return factory
+    return fam
 
 
 def make_env(spec: str, training: bool = True, **kwargs: Any) -> gym.Env:
     """One env for ``spec`` with its family's standard preprocessing."""
-    family = check_spec(spec)
-    name = spec.partition(":")[2]
+    fam = check_spec(spec)
     try:
-        if family == "gym":
-            return gym.make(spec, **kwargs)
-        if family == "atari":
-            from envs import atari
-
-            return atari.make(spec, training=training, **kwargs)
-        if family == "minatar":
-            from envs import minatar
-
-            return minatar.make(spec, training=training, **kwargs)
-        if family == "doom":
-            from envs import doom
-
-            return doom.make(spec, training=training, **kwargs)
-        if family == "mario":
-            from envs import mario
-
-            return mario.make(name, training=training, **kwargs)
-        if family == "retro":
-            from envs import retro
-
-            return retro.make(name, training=training, **kwargs)
-        if family == "trading":
-            from envs import trading
-
-            return trading.make("spread" if spec == "SpreadTrading-v0" else name,
-                                training=training, **kwargs)
-        env = _factory(spec)(**kwargs)
+        return fam.make(spec, training=training, **kwargs)
     except TypeError as e:
         raise UserError(f"bad --env-kwargs for {spec}: {e}") from None
-    if not isinstance(env, gym.Env):
-        raise UserError(f"--env {spec} returned {type(env).__name__}, not a gymnasium.Env")
-    return env
 
 
 def make_vec_env(spec: str, num_envs: int, env_kwargs: dict[str, Any] | None = None,
@@ -239,10 +114,10 @@ def make_vec_env(spec: str, num_envs: int, env_kwargs: dict[str, Any] | None = N
     Its ``metadata["episode_stats"]`` is "info" when the envs report whole episodes in
     ``info["episode"]`` (family envs), else "rewards" (count the rewards)."""
     kwargs = dict(env_kwargs or {})
-    family = check_spec(spec)
+    fam = check_spec(spec)
     fns = [lambda: make_env(spec, training, **kwargs) for _ in range(num_envs)]
     try:
-        if family == "gym" and gym.spec(spec).vector_entry_point is not None:
+        if fam.native_vector and gym.spec(spec).vector_entry_point is not None:
             venv = gym.make_vec(spec, num_envs=num_envs, vectorization_mode="vector_entry_point",
                                 **kwargs)
         elif one_per_process(spec, kwargs):
@@ -254,32 +129,15 @@ def make_vec_env(spec: str, num_envs: int, env_kwargs: dict[str, Any] | None = N
     mode = venv.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
     if mode != AutoresetMode.NEXT_STEP:
         raise RuntimeError(f"{spec}: vector env autoresets in {mode}, expected NEXT_STEP")
-    # the family makers record episode statistics (envs.atari etc.); others: count rewards
-    stats = "rewards" if family in ("gym", "custom") else "info"
-    venv.metadata = {**venv.metadata, "episode_stats": stats}
+    venv.metadata = {**venv.metadata,
+                     "episode_stats": "info" if fam.records_episodes else "rewards"}
     return venv
 
 
 def one_per_process(spec: str, env_kwargs: dict[str, Any] | None = None) -> bool:
-    """Whether each copy of ``spec`` needs its own process: the retro family, and a
-    ``module:Factory`` env that says so in ``metadata["one_per_process"]`` or wraps a
-    stable-retro emulator (one per process). A factory is probed once per spec and kwargs."""
-    family = check_spec(spec)
-    if family != "custom":
-        return FAMILIES[family].one_per_process
-    key = (spec, json.dumps(env_kwargs or {}, sort_keys=True, default=str))
-    if key not in _ONE_PER_PROCESS:
-        env = make_env(spec, **(env_kwargs or {}))
-        try:
-            base = env.unwrapped
-            _ONE_PER_PROCESS[key] = bool(env.metadata.get("one_per_process")) or \
-                type(base).__module__.split(".")[0] in ("stable_retro", "retro")
-        finally:
-            env.close()
-    return _ONE_PER_PROCESS[key]
-
-
-_ONE_PER_PROCESS: dict[tuple[str, str], bool] = {}
+    """Whether each copy of ``spec`` needs its own process (one emulator per process)."""
+    decide = check_spec(spec).one_per_process
+    return decide(spec, env_kwargs or {}) if callable(decide) else decide
 
 
 def env_info(spec: str, env_kwargs: dict[str, Any] | None = None) -> EnvInfo:
@@ -297,16 +155,6 @@ def env_info(spec: str, env_kwargs: dict[str, Any] | None = None) -> EnvInfo:
 
 def frame_stack(spec: str, env_kwargs: dict[str, Any] | None = None) -> int:
     """Frames stacked along the first observation axis (1: none), from the spec alone."""
-    if family_of(spec) in ("atari", "doom", "mario", "retro"):
+    if family_for(spec).pixel:
         return max(1, int((env_kwargs or {}).get("frame_stack", 0) or 0))
     return 1
-
-
-def register_project_envs() -> None:
-    """Register this project's gymnasium ids (SpreadTrading-v0)."""
-    from envs import trading
-
-    trading.register()
-
-
-register_project_envs()

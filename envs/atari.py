@@ -24,7 +24,8 @@ from typing import Any
 import gymnasium as gym
 
 from a3c.errors import UserError
-from envs.wrappers import EpisodicLife, FireReset, stack_or_channel
+from envs.families import Family, register_family
+from envs.wrappers import EpisodicLife, FireReset, opencv, stack_or_channel
 
 SCREEN_ROWS = 210
 # The playing field's rows [top, bottom) of the 210-row screen, per game
@@ -74,6 +75,7 @@ def make(env_id: str, *, training: bool = True, frame_stack: int = 0, noop_max: 
          frame_skip: int = 4, screen_size: int = 84, episodic_life: bool = True,
          clip_rewards: bool = True, crop: Any = "auto", **ale_kwargs: Any) -> gym.Env:
     register()
+    opencv()  # AtariPreprocessing resizes with OpenCV: one thread per process
     rows = resolve_crop(env_id, crop)
     spec = gym.spec(env_id)
     if spec.kwargs.get("frameskip", 1) != 1:  # ALE/*-v5 skip frames themselves: skip here
@@ -98,3 +100,17 @@ def make(env_id: str, *, training: bool = True, frame_stack: int = 0, noop_max: 
     if training and clip_rewards:
         env = gym.wrappers.ClipReward(env, -1.0, 1.0)
     return stack_or_channel(env, frame_stack)
+
+
+FAMILY = register_family(Family(
+    "atari", "Atari 2600 via ale-py, DeepMind preprocessing",
+    ("PongNoFrameskip-v4", "ALE/Pong-v5", "ALE/Breakout-v5"),
+    lambda spec: spec.startswith("ALE/") or "NoFrameskip" in spec, make, extra="atari",
+    modules=("ale_py",), register_ids=register, pixel=True,
+    # 20-step rollouts for the actor-critics (as pytorch-a3c's). With Pong cropped to its
+    # playing field (CROPS), A3C reached +18 in 6.5, 7.0 and 8.4 minutes on 2 cores (seeds 2,
+    # 3 and 1, scripts/bench_pong.py) at 4,070-4,120 frames/s per core; 5-step rollouts
+    # reached it in 8.2 minutes with seed 1 but only +13 in 25 with seed 2, at 3,430-3,460
+    # frames/s per core. Uncropped, the static score and bars stalled it at -20
+    # (tests/catch_env.py).
+    presets={"a3c": {"t_max": 20}, "a2c": {"t_max": 20}}))

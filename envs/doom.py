@@ -12,7 +12,8 @@ from typing import Any
 
 import gymnasium as gym
 
-from envs.wrappers import PixelObservation, stack_or_channel
+from envs.families import Family, register_family
+from envs.wrappers import pixel_pipeline
 
 
 def register() -> None:
@@ -23,8 +24,15 @@ def make(env_id: str, *, training: bool = True, frame_skip: int = 4, frame_stack
          screen_size: int = 84, reward_scale: float = 0.01, **kwargs: Any) -> gym.Env:
     register()
     env = gym.make(env_id, frame_skip=frame_skip, **kwargs)
-    env = PixelObservation(env, screen_size, key="screen")
-    env = gym.wrappers.RecordEpisodeStatistics(env)
-    if training and reward_scale != 1:
-        env = gym.wrappers.TransformReward(env, lambda r: float(r) * reward_scale)
-    return stack_or_channel(env, frame_stack)
+    return pixel_pipeline(env, training=training, screen_size=screen_size,
+                          reward_scale=reward_scale, frame_stack=frame_stack, key="screen")
+
+
+FAMILY = register_family(Family(
+    "doom", "ViZDoom scenarios", ("VizdoomBasic-v1", "VizdoomDefendCenter-v1"),
+    lambda spec: spec.startswith("Vizdoom"), make, extra="doom", modules=("vizdoom",),
+    register_ids=register, pixel=True,
+    # ViZDoom's scenarios are short and easy next to Atari: explore over 50k steps, not 1M,
+    # and learn from 4 sampled transitions per env step (the CPU learner bounds the rate)
+    presets={"dqn": {"total_steps": 500_000, "learning_starts": 5_000, "replay_ratio": 4.0,
+                     "target_update": 500}}))

@@ -29,7 +29,8 @@ import gymnasium as gym
 import numpy as np
 
 from a3c.errors import UserError
-from envs.wrappers import PixelObservation, stack_or_channel
+from envs.families import Family, prefixed, register_family
+from envs.wrappers import pixel_pipeline
 
 SPEC = re.compile(r"^SuperMarioBros(?P<lost>2)?(?:-(?P<world>[1-8])-(?P<stage>[1-4]))?"
                   r"-v(?P<mode>[0-3])$")
@@ -59,8 +60,8 @@ def _patch_rom() -> None:
 
     if getattr(_rom.ROM, "_a3c_patched", False):
         return
-    _rom.ROM.header = property(lambda self: self.raw_data[:16].astype(np.int64))  # type: ignore
-    _rom.ROM._a3c_patched = True  # type: ignore[attr-defined]
+    _rom.ROM.header = property(lambda self: self.raw_data[:16].astype(np.int64))
+    _rom.ROM._a3c_patched = True
 
 
 def smb_class() -> type:
@@ -73,7 +74,7 @@ def smb_class() -> type:
             _patch_rom()
             from gym_super_mario_bros.smb_env import SuperMarioBrosEnv
 
-        class CompatSMB(SuperMarioBrosEnv):  # type: ignore[misc,valid-type]
+        class CompatSMB(SuperMarioBrosEnv):
             @property
             def ram(self) -> IntRAM:
                 return self._int_ram
@@ -143,16 +144,19 @@ def parse(name: str) -> dict[str, Any]:
             "lost_levels": bool(m["lost"])}
 
 
-def make(name: str, *, training: bool = True, actions: str = "SIMPLE_MOVEMENT",
+def make(spec: str, *, training: bool = True, actions: str = "SIMPLE_MOVEMENT",
          frame_skip: int = 4, frame_stack: int = 0, screen_size: int = 84,
          reward_scale: float = 1 / 15, max_episode_steps: int = 10_000,
          render_mode: str | None = None) -> gym.Env:
-    env: gym.Env = MarioEnv(actions=actions, render_mode=render_mode, **parse(name))
-    env = gym.wrappers.TimeLimit(env, max_episode_steps * frame_skip)
-    if frame_skip > 1:
-        env = gym.wrappers.MaxAndSkipObservation(env, skip=frame_skip)
-    env = PixelObservation(env, screen_size)
-    env = gym.wrappers.RecordEpisodeStatistics(env)
-    if training and reward_scale != 1:
-        env = gym.wrappers.TransformReward(env, lambda r: float(r) * reward_scale)
-    return stack_or_channel(env, frame_stack)
+    """``mario:SuperMarioBros[-W-S]-vN`` with the pixel preprocessing."""
+    env: gym.Env = MarioEnv(actions=actions, render_mode=render_mode,
+                            **parse(spec.partition(":")[2]))
+    return pixel_pipeline(env, training=training, frame_skip=frame_skip,
+                          screen_size=screen_size, reward_scale=reward_scale,
+                          frame_stack=frame_stack, max_episode_steps=max_episode_steps)
+
+
+FAMILY = register_family(Family(
+    "mario", "Super Mario Bros. (gym-super-mario-bros on nes-py)",
+    ("mario:SuperMarioBros-1-1-v0", "mario:SuperMarioBros-v0"), prefixed("mario"), make,
+    extra="mario", modules=("gym_super_mario_bros", "nes_py"), pixel=True))

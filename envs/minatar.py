@@ -7,6 +7,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from envs.families import Family, register_family
+
 
 def register() -> None:
     import minatar.gym
@@ -23,3 +25,13 @@ def make(env_id: str, *, training: bool = True, **kwargs: Any) -> gym.Env:
     env = gym.wrappers.TransformObservation(
         env, lambda o: np.ascontiguousarray(np.moveaxis(o, -1, 0), dtype=np.uint8), space)
     return gym.wrappers.RecordEpisodeStatistics(env)
+
+
+# the small CNN without a core, short rollouts over many envs; RMSProp as OpenAI's A2C on Atari
+_AC = {"lr": 7e-4, "rms_eps": 1e-5, "max_grad_norm": 0.5, "entropy_coef": 0.01,
+       "envs_per_worker": 16, "t_max": 5, "total_steps": 5_000_000}
+FAMILY = register_family(Family(
+    "minatar", "MinAtar miniature Atari games",
+    ("MinAtar/Breakout-v1", "MinAtar/SpaceInvaders-v1"),
+    lambda spec: spec.startswith("MinAtar/"), make, extra="minatar", modules=("minatar",),
+    register_ids=register, presets={"a3c": _AC, "a2c": _AC}))

@@ -16,7 +16,8 @@ from typing import Any
 import gymnasium as gym
 
 from a3c.errors import UserError
-from envs.wrappers import AllowBacktracking, Discretizer, PixelObservation, stack_or_channel
+from envs.families import Family, prefixed, register_family
+from envs.wrappers import AllowBacktracking, Discretizer, pixel_pipeline
 
 SONIC_COMBOS = [["LEFT"], ["RIGHT"], ["LEFT", "DOWN"], ["RIGHT", "DOWN"], ["DOWN"],
                 ["DOWN", "B"], ["B"]]
@@ -24,13 +25,14 @@ SHOOTER_COMBOS = [[], ["LEFT"], ["RIGHT"], ["B"], ["LEFT", "B"], ["RIGHT", "B"],
                   ["DOWN"]]
 
 
-def make(game: str, *, training: bool = True, combos: list[list[str]] | None = None,
+def make(spec: str, *, training: bool = True, combos: list[list[str]] | None = None,
          allow_backtracking: bool | None = None, reward_scale: float | None = None,
          frame_skip: int = 4, frame_stack: int = 0, screen_size: int = 84,
          state: str | None = None, max_episode_steps: int = 4500,
          render_mode: str | None = None) -> gym.Env:
     import stable_retro
 
+    game = spec.partition(":")[2]
     sonic = game.startswith("SonicTheHedgehog")
     if game not in stable_retro.data.list_games():
         raise UserError(f"retro: unknown game {game!r} (stable_retro.data.list_games() has "
@@ -44,16 +46,19 @@ def make(game: str, *, training: bool = True, combos: list[list[str]] | None = N
         raise UserError(f"retro: no ROM for {game}. stable-retro ships only Airstriker-Genesis; "
                         "import your own ROM with: python -m stable_retro.import DIR_WITH_ROMS"
                         ) from None
-    env = Discretizer(env, env.unwrapped.buttons,  # type: ignore[attr-defined]
+    env = Discretizer(env, env.unwrapped.buttons,
                       combos or (SONIC_COMBOS if sonic else SHOOTER_COMBOS))
     if allow_backtracking if allow_backtracking is not None else sonic:
         env = AllowBacktracking(env)
-    env = gym.wrappers.TimeLimit(env, max_episode_steps * frame_skip)
-    if frame_skip > 1:
-        env = gym.wrappers.MaxAndSkipObservation(env, skip=frame_skip)
-    env = PixelObservation(env, screen_size)
-    env = gym.wrappers.RecordEpisodeStatistics(env)
     scale = reward_scale if reward_scale is not None else (0.01 if sonic else 1.0)
-    if training and scale != 1:
-        env = gym.wrappers.TransformReward(env, lambda r: float(r) * scale)
-    return stack_or_channel(env, frame_stack)
+    return pixel_pipeline(env, training=training, frame_skip=frame_skip,
+                          screen_size=screen_size, reward_scale=scale, frame_stack=frame_stack,
+                          max_episode_steps=max_episode_steps)
+
+
+# stable-retro allows one emulator per process: each copy of a vector env gets its own
+FAMILY = register_family(Family(
+    "retro", "stable-retro console games", ("retro:Airstriker-Genesis-v0",
+                                            "retro:SonicTheHedgehog-Genesis-v0"),
+    prefixed("retro"), make, extra="retro", modules=("stable_retro",), pixel=True,
+    one_per_process=True))

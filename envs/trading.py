@@ -33,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 
 from a3c.errors import UserError
+from envs.families import Family, register_family
 
 ACTIONS = ("hold", "buy", "sell")
 POSITIONS = ("flat", "long", "short")
@@ -149,7 +150,7 @@ def make_generator(name: str, **kwargs: Any) -> DataGenerator:
         raise UserError(f"trading: generator must be one of {', '.join(GENERATORS)}, "
                         f"got {name!r}")
     try:
-        return GENERATORS[name](**kwargs)  # type: ignore[arg-type]
+        return GENERATORS[name](**kwargs)
     except TypeError as e:
         raise UserError(f"trading: bad generator settings for {name}: {e}") from None
 
@@ -273,7 +274,9 @@ class SpreadTrading(gym.Env):
         return np.concatenate([*rows, [self.entry_price], onehot]).astype(np.float32)
 
 
-def make(name: str, *, training: bool = True, **kwargs: Any) -> gym.Env:
+def make(spec: str, *, training: bool = True, **kwargs: Any) -> gym.Env:
+    """``trading:spread`` (or its gymnasium id ``SpreadTrading-v0``)."""
+    name = "spread" if spec == "SpreadTrading-v0" else spec.partition(":")[2]
     if name != "spread":
         raise UserError(f"unknown trading env {name!r}: the one there is trading:spread")
     try:
@@ -286,6 +289,59 @@ def make(name: str, *, training: bool = True, **kwargs: Any) -> gym.Env:
 def register() -> None:
     if "SpreadTrading-v0" not in gym.registry:
         gym.register("SpreadTrading-v0", entry_point="envs.trading:SpreadTrading")
+
+
+def trace_step(env: gym.Env, info: dict[str, Any], reward: float) -> dict[str, Any]:
+    """What `a3c play --picture` draws of one step: the step's info, the quote, the reward."""
+    t: Any = env.unwrapped
+    bid, ask = spread_quote(t.history[-1], t.coefficients)
+    return {**info, "bid": bid, "ask": ask, "reward": float(reward)}
+
+
+def draw_episode(trace: list[dict[str, Any]], path: str) -> None:
+    """Spread price (bid/ask), position and cumulative P&L of one episode, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = np.arange(len(trace))
+    bid = np.array([t["bid"] for t in trace])
+    ask = np.array([t["ask"] for t in trace])
+    pos = np.array([{"flat": 0, "long": 1, "short": -1}[t["position"]] for t in trace])
+    pnl = np.cumsum([t["reward"] for t in trace])
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    axes[0].plot(steps, bid, label="bid")
+    axes[0].plot(steps, ask, label="ask")
+    for name, marker, color in (("buy", "^", "green"), ("sell", "v", "red")):
+        at = [i for i, t in enumerate(trace) if t["action"] == name]
+        axes[0].scatter(at, bid[at], marker=marker, color=color, label=name, zorder=3)
+    axes[0].set_ylabel("spread price")
+    axes[0].legend(loc="upper right")
+    axes[1].step(steps, pos, where="post")
+    axes[1].set_yticks([-1, 0, 1], ["short", "flat", "long"])
+    axes[1].set_ylabel("position")
+    axes[2].plot(steps, pnl)
+    axes[2].set_ylabel("cumulative reward")
+    axes[2].set_xlabel("step")
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+register()
+FAMILY = register_family(Family(
+    "trading", "market-making spread trading (this project's)",
+    ("trading:spread", "SpreadTrading-v0"),
+    lambda spec: spec.startswith("trading:") or spec == "SpreadTrading-v0", make,
+    frames=False, trace=trace_step, picture=draw_episode,
+    # a small MLP, a short horizon (the signal turns every few steps)
+    presets={"dqn": {"hidden": [64, 64], "envs_per_worker": 8, "t_max": 16, "lr": 1e-3,
+                     "lr_anneal": False, "optimizer": "adam", "gamma": 0.9,
+                     "buffer_size": 50_000, "learning_starts": 1000, "replay_ratio": 4.0,
+                     "target_update": 500, "eps_fraction": 0.2, "eps_end": 0.02,
+                     "total_steps": 300_000, "max_grad_norm": 10.0, "target_window": 100}}))
 
 
 # The reference material's two baselines -----------------------------------------------------

@@ -10,6 +10,10 @@
   negative, so an agent may move back to get round an obstacle without being punished.
 - ``PixelObservation``: an image (HxWx3 or HxW) to an 84x84 grayscale uint8 [1, H, W] frame
   with opencv, optionally picking one key of a Dict observation (ViZDoom's ``screen``).
+
+``pixel_pipeline`` is the chain the screen-based families (ViZDoom, Mario, stable-retro) end
+with: a time limit, frame skipping, 84x84 gray frames, episode statistics, training's reward
+scale and the channel or frame stack.
 """
 
 from __future__ import annotations
@@ -17,13 +21,23 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import cv2
 import gymnasium as gym
 import numpy as np
 
-# One OpenCV thread per process, as one torch thread: the processes are the parallelism, and
-# OpenCV's own pool only contends with the other workers for the cores
-cv2.setNumThreads(1)
+_CV2: Any = None
+
+
+def opencv() -> Any:
+    """OpenCV, imported on first use (a quarter of a second that vector envs never need), with
+    one thread per process, as one torch thread: the processes are the parallelism, and
+    OpenCV's own pool only contends with the other workers for the cores."""
+    global _CV2
+    if _CV2 is None:
+        import cv2
+
+        cv2.setNumThreads(1)
+        _CV2 = cv2
+    return _CV2
 
 
 class EpisodicLife(gym.Wrapper):
@@ -134,6 +148,7 @@ class PixelObservation(gym.ObservationWrapper):
 
 def to_gray84(frame: np.ndarray, size: int = 84) -> np.ndarray:
     """One image to a size x size uint8 grayscale array (INTER_AREA, as DeepMind's)."""
+    cv2 = opencv()
     frame = np.asarray(frame)
     if frame.ndim == 3 and frame.shape[-1] == 3:
         frame = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2GRAY)
@@ -154,3 +169,23 @@ def stack_or_channel(env: gym.Env, frame_stack: int) -> gym.Env:
     if frame_stack > 1:
         return gym.wrappers.FrameStackObservation(env, frame_stack)
     return gym.wrappers.ReshapeObservation(env, (1, *shape))
+
+
+def pixel_pipeline(env: gym.Env, *, training: bool, frame_skip: int = 1, screen_size: int = 84,
+                   reward_scale: float = 1.0, frame_stack: int = 0,
+                   max_episode_steps: int | None = None, key: str | None = None) -> gym.Env:
+    """The preprocessing of a screen-based env, from its raw frames to [C, size, size] uint8.
+
+    ``max_episode_steps`` counts agent steps (``frame_skip`` frames each); ``frame_skip`` > 1
+    repeats each action with a max over the last two frames (envs that skip frames themselves,
+    as ViZDoom, pass 1). Episode statistics are recorded before the reward is scaled, so
+    returns are the game's own; the scale applies for training only."""
+    if max_episode_steps is not None:
+        env = gym.wrappers.TimeLimit(env, max_episode_steps * max(1, frame_skip))
+    if frame_skip > 1:
+        env = gym.wrappers.MaxAndSkipObservation(env, skip=frame_skip)
+    env = PixelObservation(env, screen_size, key=key)
+    env = gym.wrappers.RecordEpisodeStatistics(env)
+    if training and reward_scale != 1:
+        env = gym.wrappers.TransformReward(env, lambda r: float(r) * reward_scale)
+    return stack_or_channel(env, frame_stack)

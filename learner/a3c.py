@@ -1,4 +1,5 @@
-"""A3C's and A2C's learner halves: apply workers' gradients of the actor-critic loss.
+"""A3C's and A2C's learner halves: apply workers' gradients of the actor-critic loss (the
+vanilla policy gradient's workers send gradients too, and use A3C's half).
 
 A3C applies each gradient the moment it arrives; one optimizer over the flat parameter vector
 holds the statistics all workers share (the A3C paper's shared RMSProp, see learner.optim).
@@ -14,7 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from a3c.protocol import Message, parse_stats, require
+from a3c.config import TrainConfig
+from a3c.models import Model
+from a3c.payloads import check_gradients
+from a3c.protocol import Message, parse_stats
+from envs import EnvInfo
 from learner.base import Barrier, Outcome, Rule
 
 
@@ -32,17 +37,15 @@ class Applied:
 class A3CRule(Rule):
     """One optimizer step per accepted gradient, the moment it arrives."""
 
-    payload = "gradients"
-
     def check(self, msg: Message) -> None:
-        require(msg, {"grad": (self.numel,)}, {"grad": "float32"})
+        check_gradients(msg, self.numel)
 
     def apply(self, grad: np.ndarray, version: int, progress: float) -> Applied:
         """Apply a flat gradient computed at parameter ``version`` unless it is too stale."""
         staleness = self.version - version
         if staleness < 0:
             return Applied(False, staleness, reason="future")
-        if staleness > self.cfg.max_staleness:
+        if staleness > self.cfg.ac.max_staleness:
             return Applied(False, staleness, reason="stale")
         np.copyto(self.flat.grad_numpy(), grad)
         norm, lr = self.step(progress)
@@ -61,9 +64,9 @@ class A3CRule(Rule):
 class A2CRule(A3CRule):
     """Synchronous: average one gradient per live worker at version v, then step."""
 
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.barrier = Barrier(self.cfg.sync_timeout)
+    def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
+        super().__init__(model, cfg, env)
+        self.barrier: Barrier[tuple[np.ndarray, int]] = Barrier(cfg.ac.sync_timeout)
 
     def submit(self, worker: bytes, msg: Message, progress: float,
                live: set[bytes]) -> Outcome:

@@ -9,7 +9,7 @@ v+1. Rules never touch sockets.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 import torch
@@ -18,6 +18,7 @@ from a3c.config import TrainConfig
 from a3c.models import Model
 from a3c.params import FlatParams
 from a3c.protocol import Message
+from envs import EnvInfo
 from learner.optim import make_optimizer
 
 
@@ -35,17 +36,21 @@ class Outcome:
 
 
 class Rule:
-    """Base of the update rules: the model, its flat parameters, optimizer and version."""
+    """Base of the update rules: the model, its flat parameters, optimizer and version.
 
-    payload = ""  # the message kind workers send under this rule
+    Every rule is built the same way, ``Rule(model, cfg, env)``, by the learner from its
+    algorithm's record (a3c.algorithms); the record also names the payload kind the socket
+    loop hands it."""
 
-    def __init__(self, model: Model, cfg: TrainConfig):
+    def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
         self.model = model
         self.cfg = cfg
+        self.env = env
         self.flat = FlatParams(model)
-        self.optimizer = make_optimizer(cfg.optimizer, self.flat.numel, rms_alpha=cfg.rms_alpha,
-                                        rms_eps=cfg.rms_eps, adam_eps=cfg.adam_eps,
-                                        rms_eps_inside=cfg.rms_eps_inside)
+        o = cfg.optim
+        self.optimizer = make_optimizer(o.optimizer, self.flat.numel, rms_alpha=o.rms_alpha,
+                                        rms_eps=o.rms_eps, adam_eps=o.adam_eps,
+                                        rms_eps_inside=o.rms_eps_inside)
         self.version = 0
 
     @property
@@ -58,9 +63,9 @@ class Rule:
 
     def learning_rate(self, progress: float) -> float:
         """Linear annealing to 0 over the step budget (``progress`` in [0, 1])."""
-        if not self.cfg.lr_anneal:
-            return self.cfg.lr
-        return self.cfg.lr * max(0.0, 1.0 - progress)
+        if not self.cfg.optim.lr_anneal:
+            return self.cfg.optim.lr
+        return self.cfg.optim.lr * max(0.0, 1.0 - progress)
 
     def check(self, msg: Message) -> None:
         """Raise ProtocolError unless ``msg`` carries this rule's payload with the right shapes."""
@@ -68,6 +73,7 @@ class Rule:
 
     def submit(self, worker: bytes, msg: Message, progress: float,
                live: set[bytes]) -> Outcome:
+        """Use a validated payload from ``worker`` (``live``: the workers known now)."""
         raise NotImplementedError
 
     def tick(self, now: float, live: set[bytes], progress: float) -> Outcome:
@@ -76,7 +82,7 @@ class Rule:
 
     def step(self, progress: float) -> tuple[float, float]:
         """Clip the gradient in the flat buffer and take one optimizer step; (norm, lr)."""
-        norm = clip_grad_norm(self.flat.grad, self.cfg.max_grad_norm)
+        norm = clip_grad_norm(self.flat.grad, self.cfg.optim.max_grad_norm)
         lr = self.learning_rate(progress)
         with torch.no_grad():  # the flat buffer is every parameter: one step moves them all
             self.optimizer.step(self.flat.data, self.flat.grad, lr)
@@ -100,15 +106,18 @@ def clip_grad_norm(grad: torch.Tensor, max_norm: float) -> float:
     return norm
 
 
-class Barrier:
+T = TypeVar("T")
+
+
+class Barrier(Generic[T]):
     """One payload per live worker at the current version, or whoever came by a deadline."""
 
     def __init__(self, timeout: float):
         self.timeout = timeout
-        self.members: dict[bytes, Any] = {}
+        self.members: dict[bytes, T] = {}  # worker -> what the rule keeps of its payload
         self.opened: float | None = None
 
-    def add(self, worker: bytes, item: Any, now: float) -> None:
+    def add(self, worker: bytes, item: T, now: float) -> None:
         if not self.members:
             self.opened = now
         self.members[worker] = item
@@ -120,6 +129,6 @@ class Barrier:
         assert self.opened is not None
         return live <= self.members.keys() or now - self.opened >= self.timeout
 
-    def take(self) -> dict[bytes, Any]:
+    def take(self) -> dict[bytes, T]:
         members, self.members, self.opened = self.members, {}, None
         return members

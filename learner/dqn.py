@@ -15,52 +15,46 @@ from __future__ import annotations
 import copy
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from a3c.config import TrainConfig
 from a3c.losses import double_dqn_target, q_learning_update
-from a3c.models import QNetwork, QTable
-from a3c.protocol import Message, ProtocolError, require
+from a3c.models import Model, QNetwork
+from a3c.payloads import check_transitions
+from a3c.protocol import Message, ProtocolError
+from envs import EnvInfo
 from learner.base import Outcome, Rule
 from learner.replay import Replay
 
 MAX_STEPS_PER_PAYLOAD = 256  # learning owed beyond this waits for the next payload
 
 
-def check_transitions(msg: Message, obs_shape: tuple[int, ...], obs_dtype: str,
-                      n_actions: int) -> tuple[int, int]:
-    """Validate a transitions chunk (see learner.replay); returns (T, N)."""
-    actions = msg.tensors.get("actions")
-    if actions is None or actions.ndim != 2 or 0 in actions.shape:
-        raise ProtocolError("shape", "transitions need actions [T, N]")
-    t_len, n = actions.shape
-    fields = ("rewards", "terminated", "dones", "mask")
-    require(msg, {"obs": (t_len + 1, n, *obs_shape), "first": (t_len + 1, n),
-                  "actions": (t_len, n), **{k: (t_len, n) for k in fields}},
-            {"obs": obs_dtype, "first": "bool", "actions": "int64",
-             **{k: "float32" for k in fields}})
-    if actions.min() < 0 or actions.max() >= n_actions:
-        raise ProtocolError("body", f"actions outside [0, {n_actions})")
-    return t_len, n
+def n_discrete(space: gym.Space, what: str) -> int:
+    if not isinstance(space, gym.spaces.Discrete):
+        raise TypeError(f"{what} must be Discrete, not {space}")
+    return int(space.n)
 
 
 class DQNRule(Rule):
-    payload = "transitions"
-
-    def __init__(self, model: QNetwork, cfg: Any, obs_space: Any, n_actions: int,
-                 frame_stack: int = 1):
-        super().__init__(model, cfg)
+    def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
+        super().__init__(model, cfg, env)
+        assert isinstance(model, QNetwork)
         self.q = model
         self.target = copy.deepcopy(model).requires_grad_(False)
-        self.obs_shape = tuple(obs_space.shape)
+        space = env.observation_space
+        self.obs_shape = tuple(space.shape or ())
         # stacked frames travel as the newest frame only (workers.agents.TransitionAgent)
-        self.wire_shape = (1, *self.obs_shape[1:]) if frame_stack > 1 else self.obs_shape
-        self.obs_dtype = np.dtype(obs_space.dtype).name
-        self.n_actions = n_actions
-        self.replay = Replay(cfg.buffer_size, self.obs_shape, obs_space.dtype, gamma=cfg.gamma,
-                             n_step=cfg.n_step, stack=frame_stack, prioritized=cfg.prioritized,
-                             alpha=cfg.per_alpha, seed=cfg.seed)
+        stack = env.frame_stack
+        self.wire_shape = (1, *self.obs_shape[1:]) if stack > 1 else self.obs_shape
+        self.obs_dtype = np.dtype(space.dtype).name
+        self.n_actions = n_discrete(env.action_space, "dqn's action space")
+        d = cfg.dqn
+        self.replay = Replay(d.buffer_size, self.obs_shape, np.dtype(space.dtype),
+                             gamma=cfg.gamma, n_step=d.n_step, stack=stack,
+                             prioritized=d.prioritized, alpha=d.per_alpha, seed=cfg.seed)
         self.learner_steps = 0
         self.owed = 0.0
         self.published = self.flat.numpy().copy()
@@ -76,9 +70,10 @@ class DQNRule(Rule):
         tn = msg.tensors
         added = self.replay.add(worker, tn["obs"], tn["first"], tn["actions"], tn["rewards"],
                                 tn["terminated"], tn["dones"], tn["mask"])
-        if len(self.replay) < self.cfg.learning_starts:
+        d = self.cfg.dqn
+        if len(self.replay) < d.learning_starts:
             return Outcome(release=[worker], staleness=[self.version - msg.version])
-        self.owed += added * self.cfg.replay_ratio / self.cfg.batch_size
+        self.owed += added * d.replay_ratio / d.batch_size
         steps = min(int(self.owed), MAX_STEPS_PER_PAYLOAD)
         self.owed -= steps
         losses = [self.learn_step(progress) for _ in range(steps)]
@@ -88,10 +83,10 @@ class DQNRule(Rule):
                        stats=stats, per_worker={worker: steps})
 
     def beta(self, progress: float) -> float:
-        return self.cfg.per_beta + (1.0 - self.cfg.per_beta) * min(1.0, progress)
+        return self.cfg.dqn.per_beta + (1.0 - self.cfg.dqn.per_beta) * min(1.0, progress)
 
     def learn_step(self, progress: float) -> dict[str, float]:
-        b = self.replay.sample(self.cfg.batch_size, self.beta(progress))
+        b = self.replay.sample(self.cfg.dqn.batch_size, self.beta(progress))
         obs, next_obs = torch.from_numpy(b.obs), torch.from_numpy(b.next_obs)
         q = self.q.q_values(obs).gather(-1, torch.from_numpy(b.actions)[:, None]).squeeze(-1)
         with torch.no_grad():
@@ -104,9 +99,9 @@ class DQNRule(Rule):
         norm, _ = self.step(progress)
         self.replay.update_priorities(b.slots, (y - q).detach().numpy())
         self.learner_steps += 1
-        if self.learner_steps % self.cfg.target_update == 0:
+        if self.learner_steps % self.cfg.dqn.target_update == 0:
             self._update_target()
-        if self.learner_steps % self.cfg.param_interval == 0:
+        if self.learner_steps % self.cfg.explore.param_interval == 0:
             self.published = self.flat.numpy().copy()
             self.version += 1
         return {"td_loss": loss.item(), "q_mean": q.mean().item(), "grad_norm": norm}
@@ -114,16 +109,16 @@ class DQNRule(Rule):
     def _update_target(self) -> None:
         with torch.no_grad():
             for t, p in zip(self.target.parameters(), self.q.parameters(), strict=True):
-                if self.cfg.tau >= 1.0:
+                if self.cfg.dqn.tau >= 1.0:
                     t.copy_(p)
                 else:
-                    t.lerp_(p, self.cfg.tau)
+                    t.lerp_(p, self.cfg.dqn.tau)
 
     def state_dict(self) -> dict[str, Any]:
         state = {**super().state_dict(), "target": self.target.state_dict(),
                  "learner_steps": self.learner_steps, "owed": self.owed,
                  "published": torch.from_numpy(self.published.copy())}
-        if self.cfg.checkpoint_replay:
+        if self.cfg.dqn.checkpoint_replay:
             state["replay"] = self.replay.state_dict()
         return state
 
@@ -138,13 +133,11 @@ class DQNRule(Rule):
 
 
 class QLearnRule(Rule):
-    payload = "transitions"
-
-    def __init__(self, model: QTable, cfg: Any, obs_space: Any, n_actions: int):
-        super().__init__(model, cfg)
-        self.n_states = int(obs_space.n)
-        self.n_actions = n_actions
-        self.table = self.flat.numpy().reshape(self.n_states, n_actions)
+    def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
+        super().__init__(model, cfg, env)
+        self.n_states = n_discrete(env.observation_space, "qlearn's observation space")
+        self.n_actions = n_discrete(env.action_space, "qlearn's action space")
+        self.table = self.flat.numpy().reshape(self.n_states, self.n_actions)
         self.published = self.flat.numpy().copy()
         self.since_publish = 0
 
@@ -169,7 +162,7 @@ class QLearnRule(Rule):
                           self.cfg.gamma)
         updates = len(t_idx)
         self.since_publish += updates
-        if self.since_publish >= self.cfg.param_interval:
+        if self.since_publish >= self.cfg.explore.param_interval:
             self.published = self.flat.numpy().copy()
             self.version += 1
             self.since_publish = 0

@@ -13,59 +13,47 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
-from typing import Any
 
 import numpy as np
 import torch
 
+from a3c.config import TrainConfig
 from a3c.losses import gae, normalize_advantages, ppo_loss
-from a3c.models import ActorCritic
-from a3c.protocol import Message, ProtocolError, require
+from a3c.models import ActorCritic, Model
+from a3c.payloads import RolloutSchema, check_rollout
+from a3c.protocol import Message
+from envs import EnvInfo
 from learner.base import Barrier, Outcome, Rule
 
-STEP_FIELDS = ("actions", "logp", "values", "rewards", "terminated", "dones", "mask")
+Batch = dict[str, np.ndarray]
+
+
+def rollout_schema(model: ActorCritic, env: EnvInfo, bootstrap_obs: bool = False
+                   ) -> RolloutSchema:
+    """The rollouts an actor-critic's workers send for this env."""
+    space = env.observation_space
+    return RolloutSchema(tuple(space.shape or ()), np.dtype(space.dtype).name,
+                         model.policy.out_features, model.lstm_size, bootstrap_obs)
 
 
 class PPORule(Rule):
-    payload = "rollout"
-
-    def __init__(self, model: ActorCritic, cfg: Any, obs_space: Any):
-        super().__init__(model, cfg)
+    def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
+        super().__init__(model, cfg, env)
+        assert isinstance(model, ActorCritic)
         self.ac = model
-        self.obs_shape = tuple(obs_space.shape)
-        self.obs_dtype = np.dtype(obs_space.dtype).name
-        self.barrier = Barrier(cfg.sync_timeout)
-        self.kl_coef = cfg.kl_coef
+        self.schema = rollout_schema(model, env)
+        self.barrier: Barrier[Batch] = Barrier(cfg.ac.sync_timeout)
+        self.kl_coef = cfg.ppo.kl_coef
         self.rng = np.random.default_rng(cfg.seed)
 
     def check(self, msg: Message) -> None:
-        obs = msg.tensors.get("obs")
-        if obs is None or obs.ndim != 2 + len(self.obs_shape):
-            raise ProtocolError("shape", "a rollout needs obs [T, N, *obs_shape]")
-        t_len, n = obs.shape[:2]
-        if t_len < 1 or n < 1:
-            raise ProtocolError("shape", "an empty rollout")
-        shapes = {"obs": (t_len, n, *self.obs_shape), "last_value": (n,),
-                  **{k: (t_len, n) for k in STEP_FIELDS}}
-        dtypes = {"obs": self.obs_dtype, "actions": "int64",
-                  **{k: "float32" for k in STEP_FIELDS if k != "actions"}, "last_value": "float32"}
-        if self.ac.recurrent:
-            h = self.ac.core.hidden_size  # type: ignore[union-attr]
-            shapes.update({"h0": (n, h), "c0": (n, h)})
-            dtypes.update({"h0": "float32", "c0": "float32"})
-        require(msg, shapes, dtypes)
-        if not np.isin(msg.tensors["mask"], (0.0, 1.0)).all():
-            raise ProtocolError("body", "mask must hold only 0 and 1")
-        n_actions = self.ac.policy.out_features
-        actions = msg.tensors["actions"]
-        if actions.size and (actions.min() < 0 or actions.max() >= n_actions):
-            raise ProtocolError("body", f"actions outside [0, {n_actions})")
+        check_rollout(msg, self.schema)
 
     def submit(self, worker: bytes, msg: Message, progress: float,
                live: set[bytes]) -> Outcome:
         lag = self.version - msg.version
-        if self.cfg.asynchronous:
-            if lag < 0 or lag > self.cfg.max_policy_lag:
+        if self.cfg.ppo.asynchronous:
+            if lag < 0 or lag > self.cfg.ppo.max_policy_lag:
                 return Outcome(release=[worker], dropped=1, staleness=[lag])
             stats = self.learn([msg.tensors], progress)
             return Outcome(release=[worker], updates=1, staleness=[lag], stats=stats,
@@ -87,38 +75,38 @@ class PPORule(Rule):
                        missed=len(live - members.keys()), stats=stats,
                        per_worker={w: 1 for w in members})
 
-    def learn(self, rollouts: list[dict[str, np.ndarray]], progress: float) -> dict[str, float]:
+    def learn(self, rollouts: list[Batch], progress: float) -> dict[str, float]:
         """Epochs of minibatch updates on the union of ``rollouts`` (same T, envs side by
         side); bumps the version."""
-        cfg = self.cfg
+        cfg, ppo = self.cfg, self.cfg.ppo
         cat = {k: np.concatenate([r[k] for r in rollouts], axis=1 if k not in (
             "last_value", "h0", "c0") else 0) for k in rollouts[0]}
         values = cat["values"]
         next_values = np.concatenate([values[1:], cat["last_value"][None]], 0)
         adv = gae(cat["rewards"], values, next_values, cat["terminated"], cat["dones"],
-                  cfg.gamma, cfg.gae_lambda)
+                  cfg.gamma, cfg.ac.gae_lambda)
         t = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in cat.items()}
         t["adv"] = torch.from_numpy(adv)
         t["returns"] = torch.from_numpy(adv + values)
         t_len, n = values.shape
         sums: dict[str, list[float]] = defaultdict(list)
-        kl_coef = self.kl_coef if cfg.kl_penalty else None
+        kl_coef = self.kl_coef if ppo.kl_penalty else None
         stop = False
-        for _ in range(cfg.epochs):
+        for _ in range(ppo.epochs):
             for idx in self._minibatches(t_len, n):
                 s = self._update(t, idx, kl_coef, progress)
                 for k, v in s.items():
                     sums[k].append(v)
-                if cfg.target_kl and s["approx_kl"] > cfg.target_kl:
+                if ppo.target_kl and s["approx_kl"] > ppo.target_kl:
                     stop = True
                     break
             if stop:
                 break
         stats = {k: float(np.mean(v)) for k, v in sums.items()}
-        if cfg.kl_penalty:  # adapt the penalty toward the target KL (Schulman et al. 2017)
-            if stats["approx_kl"] > 1.5 * cfg.kl_target:
+        if ppo.kl_penalty:  # adapt the penalty toward the target KL (Schulman et al. 2017)
+            if stats["approx_kl"] > 1.5 * ppo.kl_target:
                 self.kl_coef *= 2.0
-            elif stats["approx_kl"] < cfg.kl_target / 1.5:
+            elif stats["approx_kl"] < ppo.kl_target / 1.5:
                 self.kl_coef /= 2.0
             stats["kl_coef"] = self.kl_coef
         self.version += 1
@@ -128,12 +116,12 @@ class PPORule(Rule):
         """Env columns for a recurrent policy, single steps otherwise."""
         units = n if self.ac.recurrent else t_len * n
         perm = self.rng.permutation(units)
-        return [c for c in np.array_split(perm, min(self.cfg.minibatches, units)) if c.size]
+        return [c for c in np.array_split(perm, min(self.cfg.ppo.minibatches, units)) if c.size]
 
     def _update(self, t: dict[str, torch.Tensor], idx: np.ndarray, kl_coef: float | None,
                 progress: float) -> dict[str, float]:
         """One minibatch: the PPO loss, its gradient, one optimizer step."""
-        cfg = self.cfg
+        cfg, ppo = self.cfg, self.cfg.ppo
         ix = torch.from_numpy(idx)
         if self.ac.recurrent:
             def pick(x: torch.Tensor) -> torch.Tensor:
@@ -152,12 +140,12 @@ class PPORule(Rule):
         new_logp = logp_all.gather(-1, pick(t["actions"]).unsqueeze(-1)).squeeze(-1)
         entropy = -(logp_all.exp() * logp_all).sum(-1)
         adv = pick(t["adv"])
-        if cfg.norm_adv:
+        if ppo.norm_adv:
             adv = normalize_advantages(adv, mask)
         loss, stats = ppo_loss(new_logp, pick(t["logp"]), adv, new_values, pick(t["values"]),
-                               pick(t["returns"]), entropy, mask, clip_coef=cfg.clip_coef,
-                               clip_vloss=cfg.clip_vloss, value_coef=cfg.value_coef,
-                               entropy_coef=cfg.entropy_coef, kl_coef=kl_coef)
+                               pick(t["returns"]), entropy, mask, clip_coef=ppo.clip_coef,
+                               clip_vloss=ppo.clip_vloss, value_coef=cfg.ac.value_coef,
+                               entropy_coef=cfg.ac.entropy_coef, kl_coef=kl_coef)
         self.flat.zero_grad()
         loss.backward()
         norm, _ = self.step(progress)

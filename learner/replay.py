@@ -78,7 +78,7 @@ class Batch:
 class Replay:
     """See the module docstring."""
 
-    def __init__(self, capacity: int, obs_shape: tuple[int, ...], obs_dtype: Any, *,
+    def __init__(self, capacity: int, obs_shape: tuple[int, ...], obs_dtype: np.typing.DTypeLike, *,
                  gamma: float, n_step: int = 1, stack: int = 1, prioritized: bool = False,
                  alpha: float = 0.6, seed: int = 0):
         self.capacity = capacity

@@ -56,3 +56,10 @@ def cli(*args: str, timeout: float = 240, check: bool = False,
 @pytest.fixture
 def port() -> int:
     return free_port()
+
+
+def config(**flat):
+    """A validated TrainConfig from flat setting names (as flags and presets name them)."""
+    from a3c.settings import train_config
+
+    return train_config(flat)

@@ -11,16 +11,16 @@ import pytest
 import torch
 from gymnasium.vector import AutoresetMode
 
-from a3c.config import TrainConfig
 from a3c.losses import double_dqn_target, normalize_advantages, ppo_loss, q_learning_update
 from a3c.models import build_model
 from a3c.params import FlatParams
 from a3c.protocol import GRADIENTS, ROLLOUT, Message, Stats
 from a3c.stepper import Stepper
+from envs import EnvInfo
 from learner.a3c import A2CRule
 from learner.base import Barrier
 from learner.ppo import PPORule
-from tests.conftest import CountEnv
+from tests.conftest import CountEnv, config
 from workers.agents import GradientAgent, RolloutAgent
 
 RNG = np.random.default_rng(0)
@@ -105,7 +105,7 @@ def venv(n: int = 3):
 
 
 def test_a2c_averaged_step_equals_one_batched_update_on_the_union():
-    cfg = TrainConfig(algo="a2c", hidden=[8], t_max=6, lr=0.05, lr_anneal=False,
+    cfg = config(algo="a2c", hidden=[8], t_max=6, lr=0.05, lr_anneal=False,
                       max_grad_norm=0.0, entropy_coef=0.01)
     space, act = venv().single_observation_space, gym.spaces.Discrete(2)
     torch.manual_seed(0)
@@ -115,12 +115,12 @@ def test_a2c_averaged_step_equals_one_batched_update_on_the_union():
         flat = FlatParams(model)
         workers.append((model, flat, Stepper(venv(3 if seed == 1 else 2), model, seed)))
     learner_model = build_model(cfg, space, act)
-    rule = A2CRule(learner_model, cfg)
+    rule = A2CRule(learner_model, cfg, EnvInfo(space, act, None, None))
     for _, flat, _ in workers:
         flat.load(rule.params())
     rollouts, payloads = [], []
     for _, flat, stepper in workers:
-        agent = GradientAgent(cfg, stepper, flat)
+        agent = GradientAgent(cfg, stepper, flat, 0, 0)
         ro = agent.collector.collect()
         rollouts.append({k: getattr(ro, k).copy() for k in (
             "obs", "actions", "rewards", "values", "next_values", "terminated", "dones",
@@ -139,7 +139,7 @@ def test_a2c_averaged_step_equals_one_batched_update_on_the_union():
     from workers.rollout import Rollout
 
     ref_model = build_model(cfg, space, act)
-    ref_rule = A2CRule(ref_model, cfg)
+    ref_rule = A2CRule(ref_model, cfg, EnvInfo(space, act, None, None))
     ref_rule.flat.load(workers[0][1].numpy())
     union = {k: np.concatenate([r[k] for r in rollouts], axis=1) for k in rollouts[0]}
     ro = Rollout(**union, state0=None, steps=int(union["mask"].sum()), logp=union["mask"] * 0)
@@ -153,9 +153,9 @@ def test_a2c_averaged_step_equals_one_batched_update_on_the_union():
 
 
 def test_a2c_step_goes_on_without_a_silent_worker_after_sync_timeout():
-    cfg = TrainConfig(algo="a2c", hidden=[8], sync_timeout=0.2)
-    rule = A2CRule(build_model(cfg, venv().single_observation_space, gym.spaces.Discrete(2)),
-                   cfg)
+    cfg = config(algo="a2c", hidden=[8], sync_timeout=0.2)
+    space, act = venv().single_observation_space, gym.spaces.Discrete(2)
+    rule = A2CRule(build_model(cfg, space, act), cfg, EnvInfo(space, act, None, None))
     live = {b"a", b"dead"}
     grad = np.ones(rule.numel, np.float32)
     out = rule.submit(b"a", Message(GRADIENTS, tensors={"grad": grad},
@@ -168,15 +168,15 @@ def test_a2c_step_goes_on_without_a_silent_worker_after_sync_timeout():
 
 @pytest.mark.parametrize("lstm", [False, True])
 def test_ppo_learns_from_real_rollouts_with_first_ratio_one(lstm):
-    cfg = TrainConfig(algo="ppo", hidden=[8], lstm=lstm, lstm_size=6, t_max=7, epochs=2,
+    cfg = config(algo="ppo", hidden=[8], lstm=lstm, lstm_size=6, t_max=7, epochs=2,
                       minibatches=2, optimizer="adam", lr=1e-3)
     space, act = venv().single_observation_space, gym.spaces.Discrete(2)
     torch.manual_seed(0)
-    rule = PPORule(build_model(cfg, space, act), cfg, space)
+    rule = PPORule(build_model(cfg, space, act), cfg, EnvInfo(space, act, None, None))
     model = build_model(cfg, space, act)
     flat = FlatParams(model)
     flat.load(rule.params())
-    agent = RolloutAgent(cfg, Stepper(venv(3), model, 0))
+    agent = RolloutAgent(cfg, Stepper(venv(3), model, 0), flat, 0, 0)
     tensors, _, steps = agent.produce(None)
     msg = Message(ROLLOUT, version=0, tensors={k: np.ascontiguousarray(v) for k, v in
                                                tensors.items()})
@@ -201,10 +201,11 @@ def test_ppo_learns_from_real_rollouts_with_first_ratio_one(lstm):
 
 
 def test_async_ppo_drops_rollouts_beyond_the_policy_lag():
-    cfg = TrainConfig(algo="ppo", hidden=[8], asynchronous=True, max_policy_lag=1, t_max=3)
+    cfg = config(algo="ppo", hidden=[8], asynchronous=True, max_policy_lag=1, t_max=3)
     space, act = venv().single_observation_space, gym.spaces.Discrete(2)
-    rule = PPORule(build_model(cfg, space, act), cfg, space)
-    agent = RolloutAgent(cfg, Stepper(venv(2), build_model(cfg, space, act), 0))
+    rule = PPORule(build_model(cfg, space, act), cfg, EnvInfo(space, act, None, None))
+    model = build_model(cfg, space, act)
+    agent = RolloutAgent(cfg, Stepper(venv(2), model, 0), FlatParams(model), 0, 0)
     tensors, _, _ = agent.produce(None)
     tensors = {k: np.ascontiguousarray(v) for k, v in tensors.items()}
     for version, used in ((5, True), (4, True), (3, False), (6, False)):
@@ -218,13 +219,15 @@ def test_dqn_checkpoint_restores_target_published_params_and_replay():
     from learner.dqn import DQNRule
     from workers.agents import TransitionAgent
 
-    cfg = TrainConfig(algo="dqn", hidden=[8], t_max=8, learning_starts=10, batch_size=8,
+    cfg = config(algo="dqn", hidden=[8], t_max=8, learning_starts=10, batch_size=8,
                       replay_ratio=4.0, param_interval=2, target_update=3,
                       checkpoint_replay=True, buffer_size=500)
     space, act = venv().single_observation_space, gym.spaces.Discrete(2)
     torch.manual_seed(0)
-    a = DQNRule(build_model(cfg, space, act), cfg, space, 2)
-    agent = TransitionAgent(cfg, Stepper(venv(3), build_model(cfg, space, act), 0), 0, 0)
+    info = EnvInfo(space, act, None, None)
+    a = DQNRule(build_model(cfg, space, act), cfg, info)
+    model = build_model(cfg, space, act)
+    agent = TransitionAgent(cfg, Stepper(venv(3), model, 0), FlatParams(model), 0, 0)
     for _ in range(5):
         tensors, _, _ = agent.produce(None)
         msg = Message("transitions", tensors={k: v.copy() for k, v in tensors.items()})
@@ -236,7 +239,7 @@ def test_dqn_checkpoint_restores_target_published_params_and_replay():
     buf = io.BytesIO()
     torch.save(a.state_dict(), buf)
     state = torch.load(io.BytesIO(buf.getvalue()), weights_only=True)
-    b = DQNRule(build_model(cfg, space, act), cfg, space, 2)
+    b = DQNRule(build_model(cfg, space, act), cfg, info)
     b.load_state_dict(state)
     assert len(b.replay) == len(a.replay) and b.version == a.version
     np.testing.assert_array_equal(b.params(), a.params())

@@ -2,65 +2,123 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import socket
 from pathlib import Path
 
 import pytest
 
-from a3c.cli import build_parser, gather, launch_main
-from a3c.config import LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions, flag, to_argv
+from a3c.algorithms import ALGORITHMS
+from a3c.cli import build_parser, launch_main, resolved
+from a3c.config import GROUPS, LearnerOptions, WorkerOptions
 from a3c.errors import UserError
-from tests.conftest import cli, free_port
+from a3c.resolve import Resolved
+from a3c.settings import SETTINGS, settings_of, to_argv
+from tests.conftest import cli, config, free_port
 
 
 def no_traceback(proc) -> None:
     assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout
 
 
-def test_launch_help_documents_every_flag(capsys):
+def launch_help(capsys, *argv: str) -> str:
     with pytest.raises(SystemExit) as e:
-        launch_main(["--help"])
+        launch_main([*argv, "--help"])
     assert e.value.code == 0
-    text = capsys.readouterr().out
-    for cls in (TrainConfig, LearnerOptions, LaunchOptions):
-        for f in dataclasses.fields(cls):
-            assert flag(f.name) in text, f.name
-    for name in ("--workers", "--env", "--algo", "--envs-per-worker", "--t-max", "--lr", "--gamma",
-                 "--seed", "--total-steps", "--time-limit", "--target-return", "--run-dir",
-                 "--bind", "--config"):
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("algo", list(ALGORITHMS))
+def test_launch_help_lists_the_settings_the_algorithm_reads_and_no_others(capsys, algo):
+    text = launch_help(capsys, "--algo", algo)
+    record = ALGORITHMS[algo]
+    for name, s in SETTINGS.items():
+        listed = f"  {s.flag} " in text or f"  {s.flag}," in text or f"  {s.flag}\n" in text
+        assert listed == record.reads(s.group), (algo, name)
+    for name in ("--workers", "--env", "--algo", "--seed", "--total-steps", "--run-dir",
+                 "--bind", "--config", "--max-restarts"):
         assert name in text
+    titles = {g.attr: g.title for g in GROUPS}
+    assert all((f"\n{titles[g]}:\n" in text) == record.reads(g) for g in titles)
+
+
+def test_launch_help_shows_the_preset_beside_the_default(capsys):
+    text = " ".join(launch_help(capsys).split())  # argparse wraps lines
+    assert "(default: 0.0007; preset CartPole-v1/a3c: 0.01)" in text
+    text = " ".join(launch_help(capsys, "--env", "PongNoFrameskip-v4").split())
+    assert "(default: 16; preset atari/a3c: 20)" in text  # --t-max
+    text = " ".join(launch_help(capsys, "--no-preset").split())
+    assert "(default: 0.0007)" in text and "preset CartPole-v1/a3c" not in text
 
 
 def parse(*argv: str):
-    ns = build_parser().parse_args(["learner", *argv])
-    return ns
+    return build_parser(argv).parse_args(["learner", *argv])
 
 
-def test_precedence_defaults_preset_file_flags(tmp_path):
+def test_precedence_defaults_preset_file_flags_with_their_sources(tmp_path):
     cfg_file = tmp_path / "c.yaml"
     cfg_file.write_text("lr: 0.002\nt-max: 9\nenv_kwargs: {}\n")
-    from a3c.cli import base_values, file_values
-
-    ns = parse("--config", str(cfg_file), "--t-max", "11")
-    values = file_values(ns, TrainConfig, LearnerOptions, LaunchOptions)
-    cfg = gather(ns, TrainConfig, values, base_values(ns, values))
-    assert cfg.lr == 0.002 and cfg.t_max == 11  # file over preset, flag over file
+    r = resolved(parse("--config", str(cfg_file), "--t-max", "11"))
+    cfg = r.cfg
+    assert cfg.optim.lr == 0.002 and cfg.t_max == 11  # file over preset, flag over file
     assert cfg.envs_per_worker == 32  # from the CartPole-v1 preset
-    ns = parse("--no-preset")
-    cfg = gather(ns, TrainConfig, {}, base_values(ns, {}))
-    assert cfg.envs_per_worker == TrainConfig.envs_per_worker and cfg.lr == 7e-4
+    assert r.sources["lr"] == f"--config {cfg_file}" and r.sources["t_max"] == "flag"
+    assert r.sources["envs_per_worker"] == "preset CartPole-v1/a3c"
+    assert r.sources["gamma"] == "default" and r.sources["bind"] == "default"
+    r = resolved(parse("--no-preset"))
+    assert r.cfg.envs_per_worker == 8 and r.cfg.optim.lr == 7e-4
+    assert r.sources["envs_per_worker"] == "default"
 
 
-def test_to_argv_round_trips_every_field():
-    cfg = TrainConfig(lr=0.123, hidden=[3, 4], lstm=True, env_kwargs={"a": [1, 2]},
-                      target_return=-12.5, lr_anneal=False, time_limit=2.0)
-    ns = build_parser().parse_args(["learner", "--no-preset", *to_argv(cfg)])
-    assert gather(ns, TrainConfig, {}) == cfg
-    w = WorkerOptions(connect="tcp://10.0.0.1:6000", request_timeout=1.5)
+def test_resolved_yaml_round_trips_through_config_and_stdin(tmp_path):
+    cfg = config(lr=0.123, hidden=[3, 4], lstm=True, env_kwargs={"a": [1, 2]},
+                 target_return=-12.5, lr_anneal=False, time_limit=2.0, algo="ppo", epochs=7)
+    lopts = LearnerOptions(bind="tcp://127.0.0.1:7777", run_dir="x")
+    text = Resolved(cfg, lopts).yaml()
+    path = tmp_path / "resolved.yaml"
+    path.write_text(text)
+    r = resolved(build_parser(["--algo", "ppo"]).parse_args(
+        ["learner", "--config", str(path), "--no-preset"]))
+    assert r.cfg == cfg and r.learner == lopts
+    # the groups ppo does not read are not written
+    assert "dqn:" not in text and "ppo:" in text and "epochs: 7" in text
+    w = WorkerOptions(connect="tcp://10.0.0.1:6000", request_timeout=1.5, name="h-1-0")
     ns = build_parser().parse_args(["worker", *to_argv(w)])
-    assert gather(ns, WorkerOptions, {}) == w
+    from a3c.settings import options
+
+    assert options(WorkerOptions, {k: v for k, v in vars(ns).items()
+                                   if k in settings_of(WorkerOptions)}) == w
+
+
+def test_a_setting_the_algorithm_does_not_read_is_refused(tmp_path):
+    with pytest.raises(UserError, match=r"--epochs \(flag\) is a ppo setting, read by ppo; "
+                                        r"--algo a3c does not use it"):
+        resolved(parse("--epochs", "3"))
+    cfg_file = tmp_path / "c.yaml"
+    cfg_file.write_text("algo: dqn\nentropy_coef: 0.1\n")
+    with pytest.raises(UserError, match=r"--entropy-coef \(--config .*\) is an? actor-critic"):
+        resolved(parse("--config", str(cfg_file)))
+    proc = cli("launch", "--algo", "a2c", "--buffer-size", "10", "--run-dir",
+               str(tmp_path / "r"))
+    assert proc.returncode == 2 and "--buffer-size (flag) is a dqn replay setting" in proc.stderr
+    no_traceback(proc)
+
+
+def test_a3c_config_prints_the_resolved_values_and_their_sources(tmp_path):
+    proc = cli("config", "--env", "PongNoFrameskip-v4", "--algo", "a3c", "--lr", "3e-4",
+               check=True, timeout=60)
+    rows = {line.split()[0]: line.split()[1:] for line in proc.stdout.splitlines()
+            if line.startswith("  ")}
+    assert rows["t_max"] == ["20", "preset", "atari/a3c"]
+    assert rows["lstm_size"] == ["256", "preset", "atari/a3c"]
+    assert rows["lr"] == ["0.0003", "flag"] and rows["gamma"] == ["0.99", "default"]
+    assert "epochs" not in rows and "buffer_size" not in rows  # not read by a3c
+    proc = cli("config", "--env", "PongNoFrameskip-v4", "--algo", "a3c", "--yaml", check=True,
+               timeout=60)
+    path = tmp_path / "pong.yaml"
+    path.write_text(proc.stdout)
+    r = resolved(parse("--config", str(path), "--no-preset"))
+    assert r.cfg.t_max == 20 and r.cfg.model.lstm_size == 256
 
 
 @pytest.mark.parametrize("argv,message", [
@@ -74,10 +132,8 @@ def test_to_argv_round_trips_every_field():
     (["--bind", "tcp://0.0.0.0:5555"], "pass --keys DIR"),
 ])
 def test_bad_values_are_one_message(argv, message, capsys):
-    ns = parse(*argv)
     with pytest.raises(UserError) as e:
-        gather(ns, TrainConfig, {})
-        gather(ns, LearnerOptions, {})
+        resolved(parse(*argv))
     assert message in str(e.value)
 
 

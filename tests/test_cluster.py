@@ -21,7 +21,7 @@ pytestmark = pytest.mark.slow
 
 PY = [sys.executable, "-m", "a3c.cli"]
 SOLVE = ["--env", "CartPole-v1", "--target-return", "195", "--total-steps", "1500000",
-         "--time-limit", "150", "--eval-episodes", "0"]
+         "--eval-episodes", "0"]
 
 
 def start(cmd: list[str], log: Path, **kw) -> subprocess.Popen:

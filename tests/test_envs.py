@@ -177,14 +177,12 @@ def test_unknown_specs_give_a_clear_message(spec, message):
 
 
 def test_missing_family_package_names_the_pip_extra(monkeypatch):
-    import envs
-
     real = importlib.util.find_spec
 
     def fake(name, *a, **kw):
         return None if name == "vizdoom" else real(name, *a, **kw)
 
-    monkeypatch.setattr(envs.importlib.util, "find_spec", fake)
+    monkeypatch.setattr(importlib.util, "find_spec", fake)
     with pytest.raises(UserError, match=r"pip install 'a3c-zmq\[doom\]'"):
         make_env("VizdoomBasic-v1")
 

@@ -49,9 +49,8 @@ def test_learner_killed_then_resumed_is_rejoined_by_the_same_workers(tmp_path):
     addr = f"tcp://127.0.0.1:{free_port()}"
     learner = subprocess.Popen(
         [*PY, "learner", "--bind", addr, "--run-dir", str(run_dir), "--seed", "7",
-         "--lr", "3e-3", "--checkpoint-every", "0.3", "--total-steps", "5000000",
-         "--time-limit", "150"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        cwd=ROOT)
+         "--lr", "3e-3", "--checkpoint-every", "0.3", "--total-steps", "5000000"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     workers = subprocess.Popen([*PY, "worker", "--connect", addr, "--workers", "2"],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                cwd=ROOT)
@@ -121,12 +120,12 @@ def test_a2c_barrier_goes_on_when_a_worker_is_killed(tmp_path):
         [*PY, "launch", "--workers", "2", "--plain", "--algo", "a2c", "--seed", "3",
          "--run-dir", str(run_dir), "--bind", f"tcp://127.0.0.1:{free_port()}",
          "--sync-timeout", "0.5", "--heartbeat-timeout", "3", "--lr", "3e-3",
-         "--target-return", "475", "--total-steps", "5000000", "--time-limit", "150"],
+         "--target-return", "475", "--total-steps", "5000000"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
         status = wait_until(lambda: (s := status_of(run_dir)).get("updates", 0) > 50
                             and len(s.get("workers", [])) == 2 and s, 60, "a2c training")
-        os.kill(int(status["workers"][0]["name"].split("-")[-2]), signal.SIGKILL)
+        os.kill(int(status["workers"][0]["pid"]), signal.SIGKILL)
         out, err = proc.communicate(timeout=170)
     finally:
         if proc.poll() is None:

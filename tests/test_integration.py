@@ -20,7 +20,7 @@ from tests.conftest import ROOT, cli, free_port
 
 pytestmark = pytest.mark.slow
 
-BUDGET = ["--total-steps", "1500000", "--time-limit", "150"]
+BUDGET = ["--total-steps", "1500000"]  # env steps: a loaded machine is slower, not worse
 
 
 def summary(run_dir: Path) -> dict:
@@ -84,8 +84,7 @@ def test_launch_restarts_a_killed_worker_and_still_solves(tmp_path):
         [sys.executable, "-m", "a3c.cli", "launch", "--workers", "2", "--plain", "--seed", "6",
          "--run-dir", str(run_dir), "--bind", f"tcp://127.0.0.1:{free_port()}",
          # a slow learning rate keeps the run going well past the restart (about 3 s)
-         "--target-return", "475", "--lr", "1e-3", "--total-steps", "4000000",
-         "--time-limit", "150"],
+         "--target-return", "475", "--lr", "1e-3", "--total-steps", "4000000"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
         victim = None
@@ -96,7 +95,8 @@ def test_launch_restarts_a_killed_worker_and_still_solves(tmp_path):
             except (OSError, ValueError):
                 status = {}
             if len(status.get("workers", [])) == 2 and status.get("env_steps", 0) > 0:
-                victim = int(status["workers"][0]["name"].split("-")[-2])
+                victim = int(status["workers"][0]["pid"])
+                victim_name = status["workers"][0]["name"]
             time.sleep(0.05)
         assert victim is not None, "workers never joined"
         os.kill(victim, signal.SIGKILL)
@@ -109,7 +109,10 @@ def test_launch_restarts_a_killed_worker_and_still_solves(tmp_path):
     s = summary(run_dir)
     assert s["solved"], s
     logs = (run_dir / "logs" / "learner.log").read_text()
-    assert logs.count("joined") >= 3  # two workers, then the restarted one
+    assert logs.count("joined") == 2  # two workers; the restarted one keeps its name
+    final = json.loads((run_dir / "status.json").read_text())["workers"]
+    (again,) = [w for w in final if w["name"] == victim_name]
+    assert again["pid"] != victim and f"is now process {again['pid']}" in logs
 
 
 def _wait_for_training(run_dir: Path, timeout: float = 60) -> dict:
@@ -144,7 +147,7 @@ def test_signal_to_launch_stops_everything_with_a_final_checkpoint(tmp_path, sig
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
         status = _wait_for_training(run_dir)
-        pids = [status["pid"]] + [int(w["name"].split("-")[-2]) for w in status["workers"]]
+        pids = [status["pid"]] + [int(w["pid"]) for w in status["workers"]]
         time.sleep(0.5)
         proc.send_signal(signum)
         out, err = proc.communicate(timeout=30)
@@ -175,7 +178,7 @@ def test_launch_gives_up_loudly_after_max_restarts(tmp_path):
             except (OSError, ValueError, KeyError):
                 workers = []
             for w in workers:
-                pid = int(w["name"].split("-")[-2])
+                pid = int(w["pid"])
                 if pid not in killed and _alive(pid):
                     os.kill(pid, signal.SIGKILL)
                     killed.add(pid)

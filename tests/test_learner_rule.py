@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 import torch
 
-from a3c.config import TrainConfig
 from a3c.models import actor_critic
+from envs import EnvInfo
 from learner.a3c import A3CRule
 from learner.base import clip_grad_norm
 from learner.optim import Adam, SharedRMSProp
+from tests.conftest import config
 
 OBS = gym.spaces.Box(-1, 1, (4,), np.float32)
 ACT = gym.spaces.Discrete(2)
@@ -19,8 +20,9 @@ ACT = gym.spaces.Discrete(2)
 
 def make_rule(**cfg) -> A3CRule:
     torch.manual_seed(0)
-    c = TrainConfig(hidden=[8], **cfg)
-    return A3CRule(actor_critic(OBS, ACT, hidden=[8], lstm=False, lstm_size=1), c)
+    c = config(hidden=[8], **cfg)
+    return A3CRule(actor_critic(OBS, ACT, hidden=[8], lstm=False, lstm_size=1), c,
+                   EnvInfo(OBS, ACT, None, None))
 
 
 def test_rmsprop_step_matches_the_paper_formula():

@@ -31,9 +31,20 @@ def launch(tmp_path: Path, *args: str) -> dict:
 ])
 def test_cartpole_reaches_195(tmp_path, algo, budget):
     s = launch(tmp_path, "--algo", algo, "--seed", "11", "--target-return", "195",
-               "--total-steps", str(budget), "--time-limit", "200")
+               "--total-steps", str(budget))
     assert s["solved"] and s["return_window"] >= 195, s
     assert s["algo"] == algo and s["env_steps"] <= budget + 10_000
+
+
+@pytest.mark.parametrize("algo,budget", [
+    ("impala", 1_000_000),  # 110k-162k steps over seeds 1-5
+    ("pg", 1_000_000),  # 37k-79k steps over seeds 1-7
+])
+def test_launch_with_two_workers_solves_cartpole(tmp_path, algo, budget):
+    """`launch --workers 2 --algo X` as a user types it: CartPole-v1's own 475 threshold."""
+    s = launch(tmp_path, "--algo", algo, "--seed", "12", "--eval-episodes", "5")
+    assert s["solved"] and s["return_window"] >= 475 and s["env_steps"] <= budget, s
+    assert s["algo"] == algo and s["eval_episodes"] == 5
 
 
 def test_qlearn_solves_slippery_frozenlake_greedily(tmp_path):

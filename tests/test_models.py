@@ -8,11 +8,10 @@ import pytest
 import torch
 from gymnasium.vector import AutoresetMode
 
-from a3c.config import TrainConfig
 from a3c.models import actor_critic
 from a3c.params import FlatParams, model_signature
 from a3c.stepper import Stepper
-from tests.conftest import CountEnv
+from tests.conftest import CountEnv, config
 from workers.a3c import A3CGradients
 from workers.rollout import RolloutCollector
 
@@ -126,7 +125,7 @@ def test_rollout_bootstraps_from_final_observation_and_masks_reset_steps():
 def test_a3c_gradient_is_the_gradient_of_the_loss():
     torch.manual_seed(4)
     venv = count_venv()
-    cfg = TrainConfig(hidden=[8], t_max=5)
+    cfg = config(hidden=[8], t_max=5)
     model = actor_critic(venv.single_observation_space, ACT, hidden=[8], lstm=False, lstm_size=1)
     flat = FlatParams(model)
     ro = RolloutCollector(Stepper(venv, model, seed=0), 5).collect()
@@ -245,11 +244,10 @@ def test_frame_standardization_gives_each_observation_zero_mean_and_unit_std():
 
 
 def test_the_pixel_norm_reaches_the_model_from_the_config():
-    from a3c.config import TrainConfig
     from a3c.models import build_model
 
-    cfg = TrainConfig(algo="a3c", pixel_norm="frame", lstm=True, lstm_size=8)
+    cfg = config(algo="a3c", pixel_norm="frame", lstm=True, lstm_size=8)
     model = build_model(cfg, PIXELS, ACT)
     assert model.encoder.norm == "frame"
-    dqn = build_model(TrainConfig(algo="dqn", pixel_norm="frame"), PIXELS, ACT)
+    dqn = build_model(config(algo="dqn", pixel_norm="frame"), PIXELS, ACT)
     assert dqn.encoder.norm == "frame"

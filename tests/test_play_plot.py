@@ -14,18 +14,17 @@ import pytest
 import torch
 
 from a3c.checkpoint import save_checkpoint
-from a3c.config import TrainConfig
 from a3c.errors import UserError
 from a3c.models import build_model
 from a3c.play import play
 from a3c.plot import plot_runs
 from envs import env_info
-from tests.conftest import cli
+from tests.conftest import cli, config
 
 
 def make_checkpoint(tmp_path: Path, **cfg_values) -> Path:
     """A run folder with one checkpoint of an untrained model for ``cfg_values``."""
-    cfg = TrainConfig(**cfg_values)
+    cfg = config(**cfg_values)
     info = env_info(cfg.env, cfg.env_kwargs)
     torch.manual_seed(0)
     model = build_model(cfg, info.observation_space, info.action_space)
@@ -86,7 +85,7 @@ def test_play_trading_draws_price_position_and_pnl(tmp_path):
     run = make_checkpoint(tmp_path, env="trading:spread", algo="dqn")
     png = tmp_path / "trades.png"
     (ep,) = play(str(run), picture=str(png))
-    assert ep.length == 100 and len(ep.trades) == 100
+    assert ep.length == 100 and len(ep.trace) == 100
     img = cv2.imread(str(png))
     assert img is not None and img.shape[:2] == (700, 1000)
     with pytest.raises(UserError, match="--picture"):

@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 from a3c import cli
-from a3c.config import LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions
+from a3c.algorithms import ALGORITHMS
+from a3c.config import WorkerOptions
+from a3c.settings import options, settings_of
 from envs import make_vec_env, one_per_process
 from tests.conftest import ROOT, free_port
 
@@ -44,10 +46,8 @@ def test_the_readme_has_examples_to_check():
 
 def parse(words: list[str]) -> argparse.Namespace:
     if words[0] == "launch":
-        parser = argparse.ArgumentParser(prog="launch")
-        cli._launch_fields(parser)
-        return parser.parse_args(words[1:])
-    return cli.build_parser().parse_args(words[1:])
+        return cli.launch_parser(words[1:]).parse_args(words[1:])
+    return cli.build_parser(words[1:]).parse_args(words[1:])
 
 
 @pytest.mark.parametrize("command", COMMANDS)
@@ -55,16 +55,13 @@ def test_readme_command_parses_and_validates(command):
     words = shlex.split(command)
     ns = parse(words)  # argparse exits (fails the test) on an unknown flag or bad choice
     sub = words[0] if words[0] == "launch" else ns.command
-    if sub in ("launch", "learner") and not getattr(ns, "resume", None) \
+    if sub in ("launch", "learner", "config") and not getattr(ns, "resume", None) \
             and not getattr(ns, "config", None):
-        base = cli.base_values(ns, {})
-        cfg = cli.gather(ns, TrainConfig, {}, base)
-        cli.gather(ns, LearnerOptions, {}, base)
-        if sub == "launch":
-            cli.gather(ns, LaunchOptions, {}, base)
-        assert cfg.algo in ("a3c", "a2c", "ppo", "dqn", "qlearn")
+        r = cli.resolved(ns)  # settings validate (and belong to the algorithm's groups)
+        assert r.cfg.algo in ALGORITHMS
     elif sub == "worker":
-        cli.gather(ns, WorkerOptions, {})
+        options(WorkerOptions, {k: v for k, v in vars(ns).items()
+                                if k in settings_of(WorkerOptions)})
 
 
 def readme_files() -> dict[str, str]:
@@ -95,7 +92,7 @@ def test_readme_custom_env_example_learns_as_the_readme_says(tmp_path):
     run_dir = tmp_path / "run"
     proc = subprocess.run(
         [sys.executable, "-m", "a3c.cli", *words, "--plain", "--run-dir", str(run_dir),
-         "--bind", f"tcp://127.0.0.1:{free_port()}", "--time-limit", "120"],
+         "--bind", f"tcp://127.0.0.1:{free_port()}", "--total-steps", "500000"],
         capture_output=True, text=True, timeout=300, cwd=tmp_path,
         env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stdout + proc.stderr

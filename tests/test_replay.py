@@ -9,9 +9,9 @@ import pytest
 import torch
 from gymnasium.vector import AutoresetMode
 
-from a3c.config import TrainConfig
 from a3c.stepper import Stepper
 from learner.replay import Replay, SumTree
+from tests.conftest import config
 from workers.agents import TransitionAgent
 
 STACK = 4
@@ -70,8 +70,8 @@ def stacked_venv():
 def collect(chunks: int, t_max: int = 5, stack: int = STACK):
     """Chunks from the real worker agent, and the true transitions they contain."""
     venv = stacked_venv()
-    cfg = TrainConfig(algo="dqn", t_max=t_max, eps_start=1.0, eps_end=1.0)
-    agent = TransitionAgent(cfg, Stepper(venv, Flat(STACK * 6), 0), slot=0, seed=0)
+    cfg = config(algo="dqn", t_max=t_max, eps_start=1.0, eps_end=1.0)
+    agent = TransitionAgent(cfg, Stepper(venv, Flat(STACK * 6), 0), None, slot=0, seed=0)
     out, truth = [], []
     for _ in range(chunks):
         tensors, _, _ = agent.produce(None)

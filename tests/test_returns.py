@@ -1,4 +1,5 @@
-"""n-step returns, GAE and the actor-critic loss against slow, forward-walking references."""
+"""n-step returns, GAE, V-trace, episode returns and the actor-critic loss against slow,
+forward-walking references."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from a3c.losses import actor_critic_loss, gae, n_step_returns
+from a3c.losses import actor_critic_loss, episode_returns, gae, n_step_returns, vtrace
 
 
 def make_rollout(rng: np.random.Generator, t_len: int, n: int):
@@ -104,6 +105,87 @@ def test_gae_with_lambda_one_is_n_step_returns_minus_values():
     r, v, nv, term, dones, *_ = make_rollout(rng, 8, 4)
     np.testing.assert_allclose(gae(r, v, nv, term, dones, 0.9, 1.0) + v,
                                n_step_returns(r, nv, term, dones, 0.9), rtol=1e-5, atol=1e-5)
+
+
+def reference_vtrace(log_rhos, rewards, values, terminated, truncated, last_value,
+                     final_values, gamma, rho_bar, c_bar):
+    """v_s = V(x_s) + sum_t gamma^(t-s) (prod_{s<=i<t} c_i) delta_t up to the step that ends
+    the episode or the rollout, and the advantage rho_s (r_s + gamma v_{s+1} - V(x_s)), from
+    the definitions in Espeholt et al. (2018), section 4."""
+    t_len, n = rewards.shape
+    ratio = np.exp(log_rhos)
+    rho, c = np.minimum(rho_bar, ratio), np.minimum(c_bar, ratio)
+
+    def bootstrap(t, e, targets):
+        """V or v of what follows step t: nothing if terminal, V(final) if truncated."""
+        if terminated[t, e]:
+            return 0.0
+        if truncated[t, e]:
+            return final_values[t, e]
+        if t == t_len - 1:
+            return last_value[e]
+        return targets[t + 1, e] if targets is not None else values[t + 1, e]
+
+    vs = np.zeros((t_len, n))
+    adv = np.zeros((t_len, n))
+    for e in range(n):
+        delta = [rho[t, e] * (rewards[t, e] + gamma * bootstrap(t, e, None) - values[t, e])
+                 for t in range(t_len)]
+        for s in range(t_len):
+            total, weight = 0.0, 1.0
+            for t in range(s, t_len):
+                total += weight * delta[t]
+                if terminated[t, e] or truncated[t, e]:
+                    break
+                weight *= gamma * c[t, e]
+            vs[s, e] = values[s, e] + total
+    for e in range(n):
+        for s in range(t_len):
+            adv[s, e] = rho[s, e] * (rewards[s, e] + gamma * bootstrap(s, e, vs) - values[s, e])
+    return vs, adv
+
+
+@pytest.mark.parametrize("rho_bar,c_bar", [(1.0, 1.0), (2.0, 0.5), (0.7, 1.3)])
+def test_vtrace_matches_the_papers_definition(rho_bar, c_bar):
+    rng = np.random.default_rng(int(rho_bar * 10 + c_bar))
+    r, v, nv, term, dones, trunc, last, final = make_rollout(rng, 10, 6)
+    log_rhos = rng.normal(size=r.shape).astype(np.float32)
+    got_vs, got_adv = vtrace(log_rhos, r, v, nv, term, dones, 0.95, rho_bar, c_bar)
+    want_vs, want_adv = reference_vtrace(log_rhos, r, v, term, trunc, last, final, 0.95,
+                                         rho_bar, c_bar)
+    np.testing.assert_allclose(got_vs, want_vs, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got_adv, want_adv, rtol=1e-5, atol=1e-5)
+
+
+def test_vtrace_on_policy_is_n_step_returns_and_gae_with_lambda_one():
+    rng = np.random.default_rng(11)
+    r, v, nv, term, dones, *_ = make_rollout(rng, 9, 5)
+    vs, adv = vtrace(np.zeros_like(r), r, v, nv, term, dones, 0.9)
+    np.testing.assert_allclose(vs, n_step_returns(r, nv, term, dones, 0.9), rtol=1e-5,
+                               atol=1e-5)
+    np.testing.assert_allclose(adv, gae(r, v, nv, term, dones, 0.9, 1.0), rtol=1e-5, atol=1e-5)
+    # off-policy with every ratio truncated to 0 (no trust in the behaviour's actions): the
+    # targets are the values and the advantages 0
+    vs, adv = vtrace(np.full_like(r, -50.0), r, v, nv, term, dones, 0.9)
+    np.testing.assert_allclose(vs, v, atol=1e-6)
+    np.testing.assert_allclose(adv, 0.0, atol=1e-6)
+
+
+def test_episode_returns_sum_discounted_rewards_to_each_episodes_end():
+    rng = np.random.default_rng(5)
+    r = rng.normal(size=(12, 4)).astype(np.float32)
+    dones = (rng.random((12, 4)) < 0.25).astype(np.float32)
+    dones[-1, 0] = 1
+    got = episode_returns(r, dones, 0.9)
+    for e in range(4):
+        for t in range(12):
+            want, discount = 0.0, 1.0
+            for i in range(t, 12):
+                want += discount * r[i, e]
+                discount *= 0.9
+                if dones[i, e]:
+                    break
+            assert got[t, e] == pytest.approx(want, rel=1e-5, abs=1e-5)
 
 
 def test_truncation_bootstraps_and_termination_does_not():

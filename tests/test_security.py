@@ -36,7 +36,7 @@ def test_allowlisted_workers_train_over_curve(keys, tmp_path):
     run_dir = tmp_path / "run"
     proc = cli("launch", "--workers", "2", "--plain", "--keys", str(keys), "--run-dir",
                str(run_dir), "--bind", f"tcp://127.0.0.1:{free_port()}", "--target-return",
-               "195", "--time-limit", "120", timeout=180)
+               "195", "--total-steps", "1500000", timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert json.loads((run_dir / "summary.json").read_text())["solved"]
 

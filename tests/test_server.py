@@ -11,7 +11,6 @@ import torch
 import zmq
 
 from a3c import protocol as P
-from a3c.config import TrainConfig
 from a3c.models import build_model, signature_extra
 from a3c.params import model_signature
 from a3c.protocol import Message, decode, encode
@@ -19,26 +18,29 @@ from a3c.runs import RunDir
 from a3c.transport import bind_router
 from envs import env_info
 from learner.a3c import A3CRule
-from learner.server import LearnerServer
+from learner.run import LearnerRun
+from learner.server import make_server
+from learner.stoprules import StopRules
+from tests.conftest import config
 from workers.worker import Session
 
 
 @pytest.fixture
 def server(tmp_path, port):
     torch.manual_seed(0)
-    cfg = TrainConfig(env="CartPole-v1", hidden=[16], envs_per_worker=2, t_max=4,
+    cfg = config(env="CartPole-v1", hidden=[16], envs_per_worker=2, t_max=4,
                       total_steps=10**9, target_return=None, heartbeat_timeout=30.0)
     info = env_info(cfg.env)
     model = build_model(cfg, info.observation_space, info.action_space)
     sig = model_signature(model, signature_extra(cfg, info.observation_space, info.action_space))
-    rule = A3CRule(model, cfg)
-    run = RunDir(tmp_path / "run")
-    run.create({})
+    rule = A3CRule(model, cfg, info)
+    folder = RunDir(tmp_path / "run")
+    folder.create("")
+    run = LearnerRun(folder, cfg, rule, sig, StopRules(cfg.stop, None))
+    run.run_id = "run-1"
     ctx = zmq.Context()
     sock, endpoint = bind_router(ctx, f"tcp://127.0.0.1:{port}", max_bytes=1 << 20)
-    srv = LearnerServer(cfg=cfg, sock=sock, rule=rule, run=run, metrics=None, run_id="run-1",
-                        signature=sig, target=None, endpoint=endpoint, max_bytes=1 << 20,
-                        log=lambda text: None)
+    srv = make_server(run, sock, endpoint, max_bytes=1 << 20, log=lambda text: None)
     thread = threading.Thread(target=srv.serve, daemon=True)
     thread.start()
     yield srv
@@ -83,7 +85,7 @@ class FakeWorker:
 
 @pytest.fixture
 def worker(server):
-    w = FakeWorker(server.endpoint)
+    w = FakeWorker(server.reporter.endpoint)
     yield w
     w.close()
 
@@ -144,7 +146,7 @@ def test_bad_messages_get_error_replies_counters_and_never_touch_the_model(serve
     assert worker.recv().body["reason"] == "version"
     np.testing.assert_array_equal(server.rule.params(), params)
     assert server.rule.version == version
-    counts = dict(server.rejected)
+    counts = dict(server.counters.rejected)
     assert counts == {"unknown_worker": 1, "run_id": 1, "shape": 2, "dtype": 2, "nonfinite": 1,
                       "body": 2, "unexpected": 1, "msgpack": 1, "version": 1}
 
@@ -159,21 +161,21 @@ def msgpack_header_with_version(v: int) -> bytes:
 def test_wrong_model_signature_is_refused(server, worker):
     reply = worker.hello(signature="0000000000000000")
     assert reply.kind == P.ERROR and reply.body["reason"] == "signature"
-    assert server.workers == {}
+    assert len(server.roster) == 0
 
 
 def test_episodes_drive_the_stop_rule(server, worker):
     worker.hello()
-    server.target = 10.0
-    server.cfg.target_window = 3
+    server.stop.target = 10.0
+    server.stop.cfg.target_window = 3
     worker.send(Message(P.STATS, run_id="run-1", body={"episodes": [[12.0, 5], [9.0, 5]]}))
     time.sleep(0.3)
-    assert server.stop_reason is None  # only 2 of 3 episodes
+    assert server.stop.reason is None  # only 2 of 3 episodes
     worker.send(Message(P.STATS, run_id="run-1", body={"steps": 10, "episodes": [[11.0, 5]]}))
     deadline = time.time() + 5
-    while server.stop_reason is None and time.time() < deadline:
+    while server.stop.reason is None and time.time() < deadline:
         time.sleep(0.05)
-    assert server.stop_reason == "target" and server.counters.episodes == 3
+    assert server.stop.reason == "target" and server.counters.episodes == 3
 
 
 def test_a_worker_of_this_run_is_taken_back_without_hello(server, worker):
@@ -185,18 +187,18 @@ def test_a_worker_of_this_run_is_taken_back_without_hello(server, worker):
     reply = worker.recv()
     assert reply.kind == P.PARAMS and reply.version == 0  # dropped as from the future
     assert server.counters.dropped_stale == 1 and server.counters.env_steps == 7
-    assert [e.name for e in server.workers.values()] == ["w-test"]
+    assert [e.name for _, e in server.roster.entries()] == ["w-test"]
     worker.send(grad_msg(version=0, tensors={"grad": np.ones(n, np.float32)}))
     assert worker.recv().version == 1
 
 
 def test_hellos_beyond_max_workers_are_refused(server):
-    server.max_workers = 2
-    clients = [FakeWorker(server.endpoint, f"w{i}") for i in range(3)]
+    server.roster.max_workers = 2
+    clients = [FakeWorker(server.reporter.endpoint, f"w{i}") for i in range(3)]
     try:
         kinds = [c.hello().kind for c in clients]
         assert kinds == [P.WELCOME, P.WELCOME, P.ERROR]
-        assert server.rejected["full"] == 1 and len(server.workers) == 2
+        assert server.counters.rejected["full"] == 1 and len(server.roster) == 2
     finally:
         for c in clients:
             c.close()

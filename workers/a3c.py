@@ -24,7 +24,7 @@ class A3CGradients:
         """Tensors to send ({"grad": flat gradient}) and the loss terms for the stats."""
         cfg = self.cfg
         adv = gae(ro.rewards, ro.values, ro.next_values, ro.terminated, ro.dones,
-                  cfg.gamma, cfg.gae_lambda)
+                  cfg.gamma, cfg.ac.gae_lambda)
         returns = adv + ro.values
         mask = torch.from_numpy(ro.mask)
         logits, values = self.model.unroll(torch.from_numpy(ro.obs), ro.state0, mask)
@@ -32,7 +32,7 @@ class A3CGradients:
             logits.reshape(-1, logits.shape[-1]), values.reshape(-1),
             torch.from_numpy(ro.actions).reshape(-1), torch.from_numpy(adv).reshape(-1),
             torch.from_numpy(returns).reshape(-1), mask.reshape(-1),
-            cfg.value_coef, cfg.entropy_coef)
+            cfg.ac.value_coef, cfg.ac.entropy_coef)
         self.flat.zero_grad()
         loss.backward()
         return {"grad": self.flat.grad_numpy()}, stats

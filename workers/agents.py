@@ -1,25 +1,27 @@
-"""The worker half of each algorithm: how it acts and what payload it sends.
+"""The worker halves that several algorithms share: how they act, what payload they build.
 
-    a3c, a2c   sample from the policy; send the gradient of the actor-critic loss
-    ppo        sample from the policy; send the rollout (with behaviour log-probabilities)
-    dqn        epsilon-greedy on action values; send transitions
-    qlearn     epsilon-greedy on the table; send transitions
+    GradientAgent     sample from the policy; the gradient of the actor-critic loss (a3c, a2c)
+    RolloutAgent      sample from the policy; the rollout with behaviour log-probabilities
+                      (ppo; impala, whose rollouts also carry the bootstrap observation)
+    TransitionAgent   epsilon-greedy on action values; transitions (dqn, qlearn)
 
-``pipelined`` agents compute their next payload while the learner answers the previous one
-(one version of lag); synchronous ones (a2c, synchronous ppo) wait for the step they belong
-to before acting again.
+Each algorithm's record (a3c.algorithms) names its agent, which the worker builds as
+``Agent(cfg, stepper, flat, slot, seed)``; the record also says whether the worker pipelines
+(computes its next payload while the learner answers the previous one, one version of lag) or
+waits for the step its payload belongs to (a2c, synchronous ppo).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Protocol
 
 import numpy as np
 
+from a3c.algorithms import algorithm
 from a3c.config import TrainConfig
+from a3c.models import ActorCritic
 from a3c.params import FlatParams
-from a3c.protocol import GRADIENTS, ROLLOUT, TRANSITIONS
 from a3c.stepper import Stepper, epsilon_greedy
 from envs import frame_stack
 from workers.a3c import A3CGradients
@@ -29,15 +31,33 @@ Tick = Callable[[], None] | None
 Payload = tuple[dict[str, np.ndarray], dict[str, float], int]  # tensors, stats, real steps
 
 
+class Agent(Protocol):
+    """The worker half of an algorithm, built as ``Agent(cfg, stepper, flat, slot, seed)``."""
+
+    def produce(self, tick: Tick) -> Payload:
+        """Act in the envs and build the next payload: its tensors, loss terms for the stats,
+        and the real env steps it covers. ``tick`` runs after every env step (heartbeats)."""
+        ...
+
+    def on_env_steps(self, env_steps: int) -> None:
+        """The run's env steps, as the learner's last reply told them (schedules)."""
+        ...
+
+
+def actor_critic_of(stepper: Stepper) -> ActorCritic:
+    model = stepper.model
+    if not isinstance(model, ActorCritic):
+        raise TypeError(f"this agent needs an actor-critic, not {type(model).__name__}")
+    return model
+
+
 class GradientAgent:
-    """a3c and a2c."""
+    """a3c and a2c: the n-step actor-critic gradient over each rollout."""
 
-    kind = GRADIENTS
-
-    def __init__(self, cfg: TrainConfig, stepper: Stepper, flat: FlatParams):
-        self.pipelined = cfg.algo == "a3c"
+    def __init__(self, cfg: TrainConfig, stepper: Stepper, flat: FlatParams, slot: int,
+                 seed: int):
         self.collector = RolloutCollector(stepper, cfg.t_max)
-        self.builder = A3CGradients(stepper.model, flat, cfg)  # type: ignore[arg-type]
+        self.builder = A3CGradients(actor_critic_of(stepper), flat, cfg)
 
     def produce(self, tick: Tick) -> Payload:
         ro = self.collector.collect(tick)
@@ -49,12 +69,15 @@ class GradientAgent:
 
 
 class RolloutAgent:
-    """ppo: the learner computes advantages and runs the epochs."""
+    """ppo and impala: the rollout itself (a3c.payloads.check_rollout is its schema); the
+    learner computes the advantages. Where the record asks for it, the observation after the
+    last step travels too (the learner values it with its own parameters)."""
 
-    kind = ROLLOUT
-
-    def __init__(self, cfg: TrainConfig, stepper: Stepper):
-        self.pipelined = cfg.asynchronous
+    def __init__(self, cfg: TrainConfig, stepper: Stepper, flat: FlatParams, slot: int,
+                 seed: int):
+        actor_critic_of(stepper)
+        self.stepper = stepper
+        self.bootstrap_obs = algorithm(cfg.algo).bootstrap_obs
         self.collector = RolloutCollector(stepper, cfg.t_max, record_logp=True)
 
     def produce(self, tick: Tick) -> Payload:
@@ -64,6 +87,8 @@ class RolloutAgent:
                    "mask": ro.mask, "last_value": ro.next_values[-1]}
         if ro.state0 is not None:
             tensors["h0"], tensors["c0"] = ro.state0[0].numpy(), ro.state0[1].numpy()
+        if self.bootstrap_obs:
+            tensors["last_obs"] = np.asarray(self.stepper.obs)
         return tensors, {}, ro.steps
 
     def on_env_steps(self, env_steps: int) -> None:
@@ -77,15 +102,13 @@ class TransitionAgent:
     """dqn and qlearn: epsilon-greedy acting, transitions as the learner's replay stores them
     (see learner.replay: T+1 observations per env, episode starts, T transitions)."""
 
-    kind = TRANSITIONS
-    pipelined = True
-
-    def __init__(self, cfg: TrainConfig, stepper: Stepper, slot: int, seed: int):
+    def __init__(self, cfg: TrainConfig, stepper: Stepper, flat: FlatParams, slot: int,
+                 seed: int):
         self.cfg = cfg
         self.stepper = stepper
         self.rng = np.random.default_rng(seed)
         self.apex_eps = (APEX_BASE ** (1 + APEX_ALPHA * (slot % APEX_SLOTS) / (APEX_SLOTS - 1))
-                         if cfg.apex_eps else None)
+                         if cfg.explore.apex_eps else None)
         self.env_steps = 0  # the run's, from the learner's last reply, plus ours since
         self.frame_stack = frame_stack(cfg.env, cfg.env_kwargs)
         t, n = cfg.t_max, stepper.n
@@ -100,9 +123,9 @@ class TransitionAgent:
     def epsilon(self) -> float:
         if self.apex_eps is not None:
             return self.apex_eps
-        cfg = self.cfg
-        frac = min(1.0, self.env_steps / (cfg.eps_fraction * cfg.total_steps))
-        return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
+        e = self.cfg.explore
+        frac = min(1.0, self.env_steps / (e.eps_fraction * self.cfg.stop.total_steps))
+        return e.eps_start + frac * (e.eps_end - e.eps_start)
 
     def produce(self, tick: Tick) -> Payload:
         s = self.stepper
@@ -134,16 +157,3 @@ class TransitionAgent:
 
     def on_env_steps(self, env_steps: int) -> None:
         self.env_steps = max(self.env_steps, env_steps)
-
-
-def make_agent(cfg: TrainConfig, stepper: Stepper, flat: FlatParams, slot: int,
-               seed: int) -> Any:
-    """The worker half of ``cfg.algo``."""
-    match cfg.algo:
-        case "a3c" | "a2c":
-            return GradientAgent(cfg, stepper, flat)
-        case "ppo":
-            return RolloutAgent(cfg, stepper)
-        case "dqn" | "qlearn":
-            return TransitionAgent(cfg, stepper, slot, seed)
-    raise ValueError(f"unknown algorithm {cfg.algo!r}")

@@ -13,11 +13,12 @@ import socket
 import subprocess
 import sys
 import time
-from typing import Any
+from types import FrameType
 
 import torch
 
-from a3c.config import TrainConfig, WorkerOptions, to_argv, train_config_from_dict
+from a3c.algorithms import Algorithm, algorithm, load
+from a3c.config import TrainConfig, WorkerOptions
 from a3c.errors import UserError
 from a3c.keys import client_keys
 from a3c.models import build_model, configure_torch, signature_extra
@@ -34,9 +35,10 @@ from a3c.protocol import (
     Stats,
     require,
 )
+from a3c.settings import from_dict, to_argv
 from a3c.stepper import Stepper
 from envs import make_vec_env
-from workers.agents import make_agent
+from workers.agents import Agent
 from workers.client import LearnerClient
 
 SEED_STRIDE = 1009
@@ -55,7 +57,8 @@ class Session:
         if not isinstance(body.get("config"), dict) or not isinstance(body.get("slot"), int):
             raise ProtocolError("body", "welcome needs a config map and a slot")
         self.config_body = body["config"]
-        self.cfg: TrainConfig = train_config_from_dict(body["config"])
+        self.cfg: TrainConfig = from_dict(body["config"])
+        self.algo: Algorithm = algorithm(self.cfg.algo)
         self.run_id = welcome.run_id
         self.slot = body["slot"]
         seed = self.cfg.seed + SEED_STRIDE * (self.slot + 1)
@@ -70,7 +73,8 @@ class Session:
             raise UserError(f"this worker builds model {self.signature} but the learner has "
                             f"{body.get('signature')}: are both running the same version?")
         self.stepper = Stepper(self.venv, self.model, seed)
-        self.agent = make_agent(cfg, self.stepper, self.flat, self.slot, seed)
+        self.agent: Agent = load(self.algo.agent)(cfg, self.stepper, self.flat, self.slot, seed)
+        self.pipelined = self.algo.pipelined(cfg)
         self.version = 0
         self.load(welcome)
 
@@ -98,7 +102,7 @@ class Worker:
 
     def __init__(self, opts: WorkerOptions):
         self.opts = opts
-        self.name = f"{socket.gethostname()}-{os.getpid()}-{opts.index}"
+        self.name = opts.name or f"{socket.gethostname()}-{os.getpid()}-{opts.index}"
         curve = (client_keys(opts.keys, opts.key_name or f"worker-{opts.index}")
                  if opts.keys else None)
         self.client = LearnerClient(opts.connect, self.name,
@@ -128,7 +132,7 @@ class Worker:
                              f"({self.session.cfg.algo} on {self.session.cfg.env}, "
                              f"{self.session.cfg.envs_per_worker} envs)")
                 self.client.run_id = welcome.run_id
-                self.client.wire_dtype = self.session.cfg.wire_dtype
+                self.client.wire_dtype = self.session.cfg.run.wire_dtype
                 if self.train() == "stop":
                     return 0
         except Shutdown:
@@ -171,10 +175,10 @@ class Worker:
         s = self.session
         assert s is not None
         client = self.client
-        interval = s.cfg.heartbeat_interval
-        agent = s.agent
+        interval = s.cfg.run.heartbeat_interval
+        agent, pipelined, kind = s.agent, s.pipelined, s.algo.payload
         # a synchronous step may hold our answer up to --sync-timeout
-        timeout = self.opts.request_timeout + (0.0 if agent.pipelined else s.cfg.sync_timeout)
+        timeout = self.opts.request_timeout + (0.0 if pipelined else s.cfg.ac.sync_timeout)
 
         def tick() -> None:
             if time.monotonic() - client.last_send > interval:
@@ -198,9 +202,9 @@ class Worker:
                           wait_s=client.wait_s - wait0, losses=losses)
             t_last, wait0 = now, client.wait_s
             # Pipelined, the next payload rewrites these buffers before the reply: copy them.
-            pending = client.send(Message(agent.kind, version=version, body=stats.to_body(),
-                                          tensors=tensors), copy=agent.pipelined)
-            if not agent.pipelined:
+            pending = client.send(Message(kind, version=version, body=stats.to_body(),
+                                          tensors=tensors), copy=pipelined)
+            if not pipelined:
                 outcome = self.on_reply(client.wait(pending, timeout))
                 pending = None
                 if outcome is not None:
@@ -229,7 +233,7 @@ class Worker:
         return None
 
 
-def _raise_shutdown(signum: int, frame: Any) -> None:
+def _raise_shutdown(signum: int, frame: FrameType | None) -> None:
     raise Shutdown
 
 
@@ -251,7 +255,7 @@ def _run_many(opts: WorkerOptions) -> int:
         children.append(subprocess.Popen([sys.executable, "-m", "a3c.cli", "worker",
                                            *to_argv(child)]))
 
-    def forward(signum: int, frame: Any) -> None:
+    def forward(signum: int, frame: FrameType | None) -> None:
         for c in children:
             if c.poll() is None:
                 c.send_signal(signum)

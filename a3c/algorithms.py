@@ -1,0 +1,117 @@
+"""The algorithm registry: one record per algorithm, the only place an algorithm is named.
+
+A record says what the algorithm's workers send, which classes are its learner half (a rule
+in ``learner/``) and its worker half (an agent in ``workers/``), which function builds its
+model, which config groups it reads and whether its workers pipeline (compute the next
+payload while the learner answers the previous one). The learner, the worker, the model
+factory, the config and the CLI look algorithms up here and nowhere else.
+
+The halves are named as ``"module:attribute"`` and imported when a process needs them, so
+this module (and the launcher, the config and ``--help``, which read it) stays free of torch
+and never imports ``learner/`` or ``workers/``. A new algorithm is its learner file, its
+worker file (or a reused agent), its math in ``a3c/losses.py`` and one ``register`` call.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from a3c.config import ALWAYS, GROUPS
+from a3c.errors import UserError
+from a3c.protocol import GRADIENTS, ROLLOUT, TRANSITIONS
+
+if TYPE_CHECKING:
+    from a3c.config import TrainConfig
+
+def _always(cfg: TrainConfig) -> bool:
+    return True
+
+
+def _never(cfg: TrainConfig) -> bool:
+    return False
+
+
+def _ppo_async(cfg: TrainConfig) -> bool:
+    return cfg.ppo.asynchronous
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    """One algorithm on the transport."""
+
+    name: str
+    summary: str  # one line for --help and the README's table
+    payload: str  # the message kind its workers send (GRADIENTS, ROLLOUT or TRANSITIONS)
+    rule: str  # "module:Class" of its learner half, built as Class(model, cfg, env_info)
+    agent: str  # "module:Class" of its worker half, built as Class(cfg, stepper, flat, slot, seed)
+    model: str  # "module:function" building its model as function(cfg, obs_space, act_space)
+    groups: tuple[str, ...]  # the config groups it reads besides ALWAYS
+    # workers compute the next payload while the learner answers (one version of lag)
+    pipelined: Callable[[TrainConfig], bool] = _always
+    bootstrap_obs: bool = False  # rollouts also carry the observation after their last step
+
+    def reads(self, group: str | None) -> bool:
+        """Whether this algorithm reads the settings of ``group`` (None: the top level)."""
+        return group is None or group in ALWAYS or group in self.groups
+
+
+ALGORITHMS: dict[str, Algorithm] = {}
+
+
+def register(algo: Algorithm) -> Algorithm:
+    """Add an algorithm (its name must be new and its groups known)."""
+    if algo.name in ALGORITHMS:
+        raise ValueError(f"algorithm {algo.name!r} is registered twice")
+    unknown = set(algo.groups) - {g.attr for g in GROUPS}
+    if unknown:
+        raise ValueError(f"algorithm {algo.name!r} reads unknown config groups {unknown}")
+    ALGORITHMS[algo.name] = algo
+    return algo
+
+
+def algorithm(name: str) -> Algorithm:
+    """The record of ``name``; a UserError naming the known ones otherwise."""
+    try:
+        return ALGORITHMS[name]
+    except KeyError:
+        raise UserError(f"--algo must be one of {', '.join(ALGORITHMS)}, got {name!r}") from None
+
+
+def load(path: str) -> Any:
+    """The object a record names as ``"module:attribute"`` (imported now)."""
+    module, _, attr = path.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+_AC = ("model", "optim", "ac")
+register(Algorithm(
+    "a3c", "asynchronous advantage actor-critic: gradients applied on arrival", GRADIENTS,
+    rule="learner.a3c:A3CRule", agent="workers.agents:GradientAgent",
+    model="a3c.models:actor_critic_model", groups=_AC))
+register(Algorithm(
+    "a2c", "synchronous actor-critic: one gradient per live worker, averaged", GRADIENTS,
+    rule="learner.a3c:A2CRule", agent="workers.agents:GradientAgent",
+    model="a3c.models:actor_critic_model", groups=_AC, pipelined=_never))
+register(Algorithm(
+    "ppo", "proximal policy optimization: rollouts, epochs of clipped updates", ROLLOUT,
+    rule="learner.ppo:PPORule", agent="workers.agents:RolloutAgent",
+    model="a3c.models:actor_critic_model", groups=(*_AC, "ppo"), pipelined=_ppo_async))
+register(Algorithm(
+    "impala", "IMPALA: rollouts from stale policies corrected by V-trace, asynchronous",
+    ROLLOUT, rule="learner.impala:ImpalaRule", agent="workers.agents:RolloutAgent",
+    model="a3c.models:actor_critic_model", groups=(*_AC, "vtrace"), bootstrap_obs=True))
+register(Algorithm(
+    "pg", "vanilla policy gradient (REINFORCE) over whole episodes", GRADIENTS,
+    rule="learner.a3c:A3CRule", agent="workers.pg:EpisodeAgent",
+    model="a3c.models:actor_critic_model", groups=(*_AC, "pg")))
+register(Algorithm(
+    "dqn", "deep Q-learning: transitions into the learner's replay, Double DQN", TRANSITIONS,
+    rule="learner.dqn:DQNRule", agent="workers.agents:TransitionAgent",
+    model="a3c.models:q_network_model", groups=("model", "optim", "dqn", "explore")))
+register(Algorithm(
+    "qlearn", "tabular Q-learning on a discrete state space", TRANSITIONS,
+    rule="learner.dqn:QLearnRule", agent="workers.agents:TransitionAgent",
+    model="a3c.models:q_table_model", groups=("optim", "explore")))

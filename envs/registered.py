@@ -1,0 +1,20 @@
+"""The catch-all family: any registered gymnasium id, made as it is (CartPole-v1, ...)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+from envs.families import Family, register_family
+
+
+def make(spec: str, *, training: bool = True, **kwargs: Any) -> gym.Env:
+    return gym.make(spec, **kwargs)
+
+
+FAMILY = register_family(Family(
+    "gym", "registered gymnasium ids, as they are", ("CartPole-v1", "FrozenLake-v1",
+                                                      "LunarLander-v3"),
+    lambda spec: True, make, modules=("gymnasium",), register_ids=lambda: None,
+    records_episodes=False, native_vector=True, priority=100))

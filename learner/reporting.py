@@ -1,0 +1,152 @@
+"""What the learner shows: interval metrics (metrics.csv, TensorBoard), status.json and the
+periodic status line in its log."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from a3c.metrics import COLUMNS, REJECT_COUNTERS, MetricsLogger
+from a3c.runs import write_json
+from a3c.status import plain_line
+from learner.base import Outcome
+from learner.roster import Roster
+from learner.run import LearnerRun
+
+STATUS_EVERY_S = 0.5
+LINE_EVERY_S = 10.0
+
+
+@dataclass
+class Interval:
+    """Sums over one metrics interval."""
+
+    start: float
+    steps0: int
+    updates0: int
+    returns: list[float] = field(default_factory=list)
+    lengths: list[int] = field(default_factory=list)
+    losses: dict[str, list[float]] = field(default_factory=dict)
+    staleness: list[int] = field(default_factory=list)
+    bytes_in: int = 0
+    bytes_out: int = 0
+    wait_s: float = 0.0
+
+    def add_losses(self, losses: dict[str, float]) -> None:
+        for k, v in losses.items():
+            self.losses.setdefault(k, []).append(v)
+
+
+class Reporter:
+    """Interval sums and their outputs, for one run served by one learner."""
+
+    def __init__(self, run: LearnerRun, roster: Roster, metrics: MetricsLogger | None, *,
+                 endpoint: str, log: Callable[[str], None], lines: bool = False):
+        self.run = run
+        self.roster = roster
+        self.metrics = metrics
+        self.endpoint = endpoint
+        self.log = log
+        self.lines = lines  # also log a status line every LINE_EVERY_S
+        now = time.monotonic()
+        c = run.counters
+        self.interval = Interval(now, c.env_steps, c.updates)
+        self.last_metrics = now
+        self.last_status = 0.0
+        self.last_line = now
+        self.rates = (0.0, 0.0)  # env steps and updates per second in the last interval
+        self.state = "training"
+
+    def episode(self, ret: float, length: int) -> None:
+        self.interval.returns.append(ret)
+        self.interval.lengths.append(length)
+        if self.metrics is not None:
+            self.metrics.episode(ret, length, self.run.counters.env_steps)
+
+    def outcome(self, outcome: Outcome) -> None:
+        self.interval.staleness.extend(outcome.staleness)
+        self.interval.add_losses(outcome.stats)
+
+    def periodic(self, now: float) -> None:
+        """Metrics every --log-every seconds, status.json twice a second, a log line."""
+        if now - self.last_metrics >= self.run.cfg.run.log_every:
+            self.write_metrics(now)
+        if now - self.last_status >= STATUS_EVERY_S:
+            self.write_status()
+        if self.lines and now - self.last_line >= LINE_EVERY_S:
+            self.last_line = now
+            self.log(plain_line(self.status()))
+
+    def write_metrics(self, now: float) -> None:
+        iv, c, rule = self.interval, self.run.counters, self.run.rule
+        dt = max(now - iv.start, 1e-9)
+        updates = c.updates - iv.updates0
+        self.rates = ((c.env_steps - iv.steps0) / dt, updates / dt)
+        live = len(self.roster)
+        rejected = c.rejected
+        values: dict[str, float | None] = {
+            "charts/episodic_return": _mean(iv.returns),
+            "charts/episodic_length": _mean(iv.lengths),
+            "charts/return_window": self.run.stop.window(),
+            "charts/episodes": float(c.episodes),
+            "charts/SPS": self.rates[0],
+            "charts/updates_per_s": self.rates[1],
+            "charts/learning_rate": rule.learning_rate(self.run.progress()),
+            "transport/staleness": _mean(iv.staleness),
+            "transport/dropped_stale": float(c.dropped_stale),
+            "transport/sync_missed": float(c.sync_missed),
+            "transport/rejected": float(sum(rejected.values())),
+            **{f"transport/rejected_{r}": float(rejected[r]) for r in REJECT_COUNTERS},
+            "transport/live_workers": float(live),
+            "transport/bytes_in_per_s": iv.bytes_in / dt,
+            "transport/bytes_out_per_s": iv.bytes_out / dt,
+            "transport/bytes_per_update": (iv.bytes_in + iv.bytes_out) / updates if updates
+            else None,
+            "transport/worker_wait_frac": iv.wait_s / (dt * live) if live else None,
+        }
+        for k, v in iv.losses.items():
+            if f"losses/{k}" in COLUMNS:
+                values[f"losses/{k}"] = _mean(v)
+        if self.metrics is not None:
+            self.metrics.row(self.run.wall_s(), c.env_steps, c.updates, values)
+        self.last_metrics = now
+        self.interval = Interval(now, c.env_steps, c.updates)
+
+    def status(self) -> dict[str, Any]:
+        """The learner's live state as a JSON-able dict (status.json, the launcher's table)."""
+        now = time.monotonic()
+        run, c, cfg = self.run, self.run.counters, self.run.cfg
+        return {
+            "run_id": run.run_id, "state": self.state, "endpoint": self.endpoint,
+            "pid": os.getpid(), "host": socket.gethostname(),
+            "algo": cfg.algo, "env": cfg.env,
+            "wall_s": round(run.wall_s(), 3), "env_steps": c.env_steps,
+            "updates": c.updates, "version": run.rule.version, "episodes": c.episodes,
+            "sps": round(self.rates[0], 1), "updates_per_s": round(self.rates[1], 2),
+            "return_window": run.stop.window(), "target": run.stop.target,
+            "target_window": cfg.stop.target_window, "total_steps": cfg.stop.total_steps,
+            "time_limit": cfg.stop.time_limit, "staleness": _mean(self.interval.staleness),
+            "dropped_stale": c.dropped_stale, "rejected": dict(c.rejected),
+            "stop_reason": run.stop.reason,
+            "workers": self.roster.rows(run.rule.version, now),
+        }
+
+    def write_status(self) -> None:
+        self.last_status = time.monotonic()
+        path = self.run.folder.status
+        try:
+            write_json(path, self.status(), durable=False)
+        except OSError as e:
+            self.log(f"cannot write {path}: {e}")
+
+    def close(self) -> None:
+        if self.metrics is not None:
+            self.metrics.close()
+
+
+def _mean(xs: list[float] | list[int]) -> float | None:
+    return sum(xs) / len(xs) if xs else None

@@ -1,0 +1,128 @@
+"""A run's durable state: its counters, its checkpoints (written on their schedule, restored
+on --resume) and its summary. The learner alone writes these files (a3c.runs has the paths,
+a3c.checkpoint the crash-safe writes)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import uuid
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from a3c.checkpoint import load_checkpoint, save_checkpoint, set_aside
+from a3c.config import TrainConfig
+from a3c.errors import UserError
+from a3c.runs import RunDir, write_json
+from learner.base import Rule
+from learner.stoprules import StopRules
+
+CHECKPOINT_FORMAT = 1
+
+
+@dataclass
+class Counters:
+    """Run counters; checkpointed so a resumed run continues them."""
+
+    env_steps: int = 0
+    updates: int = 0
+    episodes: int = 0
+    dropped_stale: int = 0
+    sync_missed: int = 0
+    train_wall_s: float = 0.0
+    rejected: Counter[str] = field(default_factory=Counter)  # by reason
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
+                "dropped_stale": self.dropped_stale, "sync_missed": self.sync_missed,
+                "train_wall_s": self.train_wall_s, "rejected": dict(self.rejected)}
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> Counters:
+        return cls(env_steps=int(state["env_steps"]), updates=int(state["updates"]),
+                   episodes=int(state["episodes"]), dropped_stale=int(state["dropped_stale"]),
+                   sync_missed=int(state.get("sync_missed", 0)),
+                   train_wall_s=float(state["train_wall_s"]),
+                   rejected=Counter({str(k): int(v) for k, v in state["rejected"].items()}))
+
+
+@dataclass
+class Restored:
+    """What a resumed run carries over from its checkpoint."""
+
+    run_id: str
+    counters: Counters
+    recent: list[float]
+    checkpoint: Path
+
+
+def restore(folder: RunDir, rule: Rule, signature: str, log: Callable[[str], None]) -> Restored:
+    """Load the newest good checkpoint of ``folder`` into ``rule``; set damaged ones aside."""
+    loaded = load_checkpoint(folder.path, log=log)
+    if loaded.damaged:
+        set_aside(loaded.damaged)
+    ckpt = loaded.payload
+    if ckpt.get("signature") != signature:
+        raise UserError(f"{loaded.path} holds model {ckpt.get('signature')}, but these settings "
+                        f"build {signature}: resume with the run's own model settings")
+    rule.load_state_dict(ckpt)
+    torch.set_rng_state(ckpt["rng"]["torch"])
+    log(f"resumed from {loaded.path}: version {rule.version}, "
+        f"{ckpt['counters']['env_steps']:,} env steps")
+    return Restored(str(ckpt["run_id"]), Counters.from_state(ckpt["counters"]),
+                    [float(x) for x in ckpt.get("recent_returns", [])], loaded.path)
+
+
+class LearnerRun:
+    """One run as the learner holds it: folder, id, counters, training clock, checkpoints."""
+
+    def __init__(self, folder: RunDir, cfg: TrainConfig, rule: Rule, signature: str,
+                 stop: StopRules, restored: Restored | None = None):
+        self.folder = folder
+        self.cfg = cfg
+        self.rule = rule
+        self.signature = signature
+        self.stop = stop
+        self.restored = restored
+        self.run_id = restored.run_id if restored else uuid.uuid4().hex[:12]
+        self.counters = restored.counters if restored else Counters()
+        self.started = time.monotonic()
+        self.wall0 = self.counters.train_wall_s
+        self.last_checkpoint = self.started
+        self.last_checkpoint_updates = self.counters.updates
+
+    def wall_s(self) -> float:
+        """Seconds of training, a resumed run's earlier ones included."""
+        return self.wall0 + time.monotonic() - self.started
+
+    def progress(self) -> float:
+        """Env steps over the step budget (schedules anneal over it)."""
+        return self.counters.env_steps / self.cfg.stop.total_steps
+
+    def checkpoint(self) -> Path:
+        """Write a checkpoint now (model, optimizer, counters, returns window, RNG)."""
+        self.counters.train_wall_s = self.wall_s()
+        self.last_checkpoint = time.monotonic()
+        self.last_checkpoint_updates = self.counters.updates
+        payload = {"format": CHECKPOINT_FORMAT, "run_id": self.run_id,
+                   "signature": self.signature, "config": dataclasses.asdict(self.cfg),
+                   **self.rule.state_dict(), "counters": self.counters.state_dict(),
+                   "recent_returns": list(self.stop.recent),
+                   "rng": {"torch": torch.get_rng_state()}}
+        return save_checkpoint(self.folder.checkpoints, payload, self.counters.updates,
+                               self.cfg.run.keep_checkpoints)
+
+    def checkpoint_if_due(self, now: float) -> None:
+        """Checkpoint every --checkpoint-every seconds and --checkpoint-every-updates."""
+        every = self.cfg.run.checkpoint_every_updates
+        if (now - self.last_checkpoint >= self.cfg.run.checkpoint_every
+                or (every and self.counters.updates >= self.last_checkpoint_updates + every)):
+            self.checkpoint()
+
+    def write_summary(self, summary: dict[str, Any]) -> None:
+        write_json(self.folder.summary, summary)
