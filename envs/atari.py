@@ -113,4 +113,4 @@ FAMILY = register_family(Family(
     # reached it in 8.2 minutes with seed 1 but only +13 in 25 with seed 2, at 3,430-3,460
     # frames/s per core. Uncropped, the static score and bars stalled it at -20
     # (tests/catch_env.py).
-    presets={"a3c": {"t_max": 20}, "a2c": {"t_max": 20}}))
+    presets={"a3c": {"t_max": 20}, "a2c": {"t_max": 20}, "impala": {"t_max": 20}}))

@@ -96,6 +96,10 @@ class LearnerRun:
         self.last_checkpoint = self.started
         self.last_checkpoint_updates = self.counters.updates
 
+    def begin(self) -> None:
+        """Start the training clock (serving begins; setting up is not training)."""
+        self.started = self.last_checkpoint = time.monotonic()
+
     def wall_s(self) -> float:
         """Seconds of training, a resumed run's earlier ones included."""
         return self.wall0 + time.monotonic() - self.started

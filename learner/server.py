@@ -70,6 +70,7 @@ class LearnerServer:
 
     def serve(self) -> str:
         """Run until stopped; returns the stop reason."""
+        self.run.begin()
         self.log(f"run {self.run.run_id} listening on {self.reporter.endpoint}")
         while self.stop.reason is None:
             if self.sock.poll(50, zmq.POLLIN):
@@ -86,6 +87,7 @@ class LearnerServer:
             if now - self.last_periodic >= PERIODIC_S:
                 self.periodic(now)
         self.counters.train_wall_s = self.run.wall_s()
+        assert self.stop.reason is not None
         return self.stop.reason
 
     def handle(self, frames: list[zmq.Frame]) -> None:

@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """Benchmark: time-to-solve CartPole-v1 for ``launch --workers 2`` with each algorithm
-(a3c, a2c, ppo, dqn, each with its preset) against its stable-baselines3 counterpart with the
-rl-baselines3-zoo hyperparameters (a3c and a2c: SB3 A2C; ppo: SB3 PPO; dqn: SB3 DQN).
+(a3c, a2c, ppo, dqn, impala, pg, each with its preset) against its stable-baselines3
+counterpart with the rl-baselines3-zoo hyperparameters (a3c, a2c, impala and pg: SB3 A2C;
+ppo: SB3 PPO; dqn: SB3 DQN).
 
 Every candidate runs as its own command in this one run, on this machine, with the same stop
 rule: the mean return of the last 20 training episodes >= 475. Reported per candidate (median
@@ -110,7 +111,9 @@ def median(rows: list[dict], key: str) -> float:
     return statistics.median(r[key] for r in rows)
 
 
-BASELINE = {"a3c": "sb3_a2c", "a2c": "sb3_a2c", "ppo": "sb3_ppo", "dqn": "sb3_dqn"}
+# SB3 has neither IMPALA nor REINFORCE: they are set beside its A2C, as A3C is
+BASELINE = {"a3c": "sb3_a2c", "a2c": "sb3_a2c", "ppo": "sb3_ppo", "dqn": "sb3_dqn",
+            "impala": "sb3_a2c", "pg": "sb3_a2c"}
 
 
 def main() -> None:

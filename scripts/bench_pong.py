@@ -1,6 +1,6 @@
 #!/usr/bin/env python
-"""Benchmark: A3C with the CNN-LSTM on PongNoFrameskip-v4 (the v4 ALE settings: no sticky
-actions, the full game), ``launch --workers 2`` with the Atari preset.
+"""Benchmark: A3C (or ``--algo impala``, ...) with the CNN-LSTM on PongNoFrameskip-v4 (the v4
+ALE settings: no sticky actions, the full game), ``launch --workers 2`` with the Atari preset.
 
 Reports frames/s (4 frames per agent step) over the run, per core of this machine (the
 learner shares the cores with the workers) and per worker process, and the wall-clock until
@@ -11,6 +11,7 @@ minutes on 2 cores.
 
     python scripts/bench_pong.py                  # up to 45 minutes
     python scripts/bench_pong.py --minutes 5      # throughput and early learning only
+    python scripts/bench_pong.py --algo impala    # IMPALA's time to +18 beside A3C's
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ FRAME_SKIP = 4
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="PongNoFrameskip-v4")
+    p.add_argument("--algo", default="a3c")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--minutes", type=float, default=45.0)
     p.add_argument("--target", type=float, default=18.0)
@@ -39,7 +41,8 @@ def main() -> None:
     p.add_argument("extra", nargs="*", help="more launch flags, after --")
     a = p.parse_args()
     run_dir = Path(a.run_dir or tempfile.mkdtemp(prefix="bench-pong-")) / "run"
-    run = launch(run_dir, "--workers", str(a.workers), "--env", a.env, "--seed", str(a.seed),
+    run = launch(run_dir, "--workers", str(a.workers), "--env", a.env, "--algo", a.algo,
+                 "--seed", str(a.seed),
                  "--target-return", str(a.target), "--target-window", "10",
                  "--time-limit", str(a.minutes * 60), "--eval-episodes", "0",
                  "--bind", "tcp://127.0.0.1:5591", *a.extra,
@@ -48,7 +51,7 @@ def main() -> None:
     sps = [v for w, v in series(rows, "charts/SPS") if w > 30]
     frames = FRAME_SKIP * statistics.median(sps) if sps else 0.0
     cores = os.cpu_count() or 1
-    print(f"env {a.env}, {a.workers} workers on {cores} cores, run folder {run_dir}")
+    print(f"{a.algo} on {a.env}, {a.workers} workers on {cores} cores, run folder {run_dir}")
     print(f"frames/s: {frames:,.0f} (median over the run after 30 s); per core "
           f"{frames / cores:,.0f}; per worker process {frames / a.workers:,.0f} "
           f"(target >= 5,000 per worker core)")
