@@ -106,7 +106,7 @@ FAMILY = register_family(Family(
     "atari", "Atari 2600 via ale-py, DeepMind preprocessing",
     ("PongNoFrameskip-v4", "ALE/Pong-v5", "ALE/Breakout-v5"),
     lambda spec: spec.startswith("ALE/") or "NoFrameskip" in spec, make, extra="atari",
-    modules=("ale_py",), register_ids=register, pixel=True,
+    modules=("ale_py",), register_ids=register, pixel=True, records_episodes=True,
     # 20-step rollouts for the actor-critics (as pytorch-a3c's). With Pong cropped to its
     # playing field (CROPS), A3C reached +18 in 6.5, 7.0 and 8.4 minutes on 2 cores (seeds 2,
     # 3 and 1, scripts/bench_pong.py) at 4,070-4,120 frames/s per core; 5-step rollouts

@@ -82,4 +82,4 @@ def one_per_process(spec: str, env_kwargs: Mapping[str, Any]) -> bool:
 FAMILY = register_family(Family(
     "custom", "your own env: a class or function returning a gymnasium env",
     ("mypackage.envs:MyEnv",), lambda spec: bool(_FACTORY.match(spec)), make,
-    one_per_process=one_per_process, records_episodes=False, priority=90))
+    one_per_process=one_per_process, priority=90))

@@ -40,7 +40,9 @@ class Family:
     presets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     # each copy needs its own process (one emulator per process); a callable decides per spec
     one_per_process: bool | Callable[[str, Mapping[str, Any]], bool] = False
-    records_episodes: bool = True  # the maker wraps RecordEpisodeStatistics (real scores)
+    # the maker wraps RecordEpisodeStatistics below its training-only wrappers, so episodes are
+    # the real scores over whole games; otherwise the stepper counts the rewards it sees
+    records_episodes: bool = False
     native_vector: bool = False  # a spec's own vector_entry_point is used where it has one
     frames: bool = True  # renders frames (`a3c play --video`)
     # `a3c play --picture`: what to keep of each step (env, info, reward) -> dict, and how to

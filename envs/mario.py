@@ -159,4 +159,5 @@ def make(spec: str, *, training: bool = True, actions: str = "SIMPLE_MOVEMENT",
 FAMILY = register_family(Family(
     "mario", "Super Mario Bros. (gym-super-mario-bros on nes-py)",
     ("mario:SuperMarioBros-1-1-v0", "mario:SuperMarioBros-v0"), prefixed("mario"), make,
-    extra="mario", modules=("gym_super_mario_bros", "nes_py"), pixel=True))
+    extra="mario", modules=("gym_super_mario_bros", "nes_py"), pixel=True,
+    records_episodes=True))

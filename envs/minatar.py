@@ -34,4 +34,4 @@ FAMILY = register_family(Family(
     "minatar", "MinAtar miniature Atari games",
     ("MinAtar/Breakout-v1", "MinAtar/SpaceInvaders-v1"),
     lambda spec: spec.startswith("MinAtar/"), make, extra="minatar", modules=("minatar",),
-    register_ids=register, presets={"a3c": _AC, "a2c": _AC}))
+    register_ids=register, records_episodes=True, presets={"a3c": _AC, "a2c": _AC}))

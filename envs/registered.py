@@ -17,4 +17,4 @@ FAMILY = register_family(Family(
     "gym", "registered gymnasium ids, as they are", ("CartPole-v1", "FrozenLake-v1",
                                                       "LunarLander-v3"),
     lambda spec: True, make, modules=("gymnasium",), register_ids=lambda: None,
-    records_episodes=False, native_vector=True, priority=100))
+    native_vector=True, priority=100))

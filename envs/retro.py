@@ -61,4 +61,4 @@ FAMILY = register_family(Family(
     "retro", "stable-retro console games", ("retro:Airstriker-Genesis-v0",
                                             "retro:SonicTheHedgehog-Genesis-v0"),
     prefixed("retro"), make, extra="retro", modules=("stable_retro",), pixel=True,
-    one_per_process=True))
+    one_per_process=True, records_episodes=True))

@@ -335,7 +335,7 @@ FAMILY = register_family(Family(
     "trading", "market-making spread trading (this project's)",
     ("trading:spread", "SpreadTrading-v0"),
     lambda spec: spec.startswith("trading:") or spec == "SpreadTrading-v0", make,
-    frames=False, trace=trace_step, picture=draw_episode,
+    records_episodes=True, frames=False, trace=trace_step, picture=draw_episode,
     # a small MLP, a short horizon (the signal turns every few steps)
     presets={"dqn": {"hidden": [64, 64], "envs_per_worker": 8, "t_max": 16, "lr": 1e-3,
                      "lr_anneal": False, "optimizer": "adam", "gamma": 0.9,

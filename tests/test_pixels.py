@@ -1,7 +1,7 @@
 """Pixel env families over real processes: every algorithm family on the wire, and learning.
 
-Seeded and budgeted: A3C on MinAtar Breakout passes random play (about 0.5) by far within its
-budget (it reaches a mean of 4 in about 15 s on 2 cores); the other runs are short and
+Seeded and budgeted in env steps: A3C on MinAtar Breakout passes random play (about 0.5) by far
+within its budget (a mean of 2 after 75k-82k steps on 2 cores); the other runs are short and
 assert that the run completes, logs, checkpoints and rejects nothing on the wire.
 """
 
@@ -41,7 +41,7 @@ def run(tmp_path: Path, *args: str, timeout: float = 240) -> dict:
 def test_a3c_learns_minatar_breakout(tmp_path):
     need("minatar")
     s = run(tmp_path, "--env", "MinAtar/Breakout-v1", "--seed", "1", "--target-return", "2",
-            "--time-limit", "150", "--eval-episodes", "10")
+            "--total-steps", "1000000", "--eval-episodes", "10")
     assert s["solved"] and s["return_window"] >= 2, s
     assert s["eval_episodes"] == 10
 
@@ -53,23 +53,28 @@ PIXEL_AC_FLAGS = ("--lstm", "--lstm-size", "256", "--envs-per-worker", "16", "--
                   "--seed", "1", "--eval-episodes", "0")
 
 
-def test_a3c_cnn_lstm_reads_a_two_pixel_dot_with_frame_standardization(tmp_path):
+@pytest.mark.parametrize("algo", ["a3c", "impala"])
+def test_cnn_lstm_reads_a_two_pixel_dot_with_frame_standardization(tmp_path, algo):
     """The pixel actor-critic preset's settings (A3C CNN, LSTM(256), RMSProp 7e-4, eps 1e-5,
-    clip 0.5, 16 envs x 5 steps) with --pixel-norm frame learn where a 2x2 dot is (a mean of
-    +18 of 20 in about 12 s on 2 cores). Measured once with plain 1/255 scaling instead: the
-    policy settled on one side (about 0) for all of 90 s, which is how A3C failed on Pong."""
-    s = run(tmp_path, "--env", "tests.dot_env:Dot", *PIXEL_AC_FLAGS, "--target-window", "50",
-            "--target-return", "18", "--time-limit", "90")
-    assert s["solved"], s
+    clip 0.5, 16 envs x 5 steps) with --pixel-norm frame learn where a 2x2 dot is: a mean of
+    +18 of 20 after 29k-41k env steps with seed 1, for A3C (gradients) as for IMPALA (uint8
+    rollouts with their LSTM state and bootstrap frame). Measured once with plain 1/255
+    scaling instead: A3C's policy settled on one side (about 0) for all of 90 s, which is how
+    A3C failed on Pong. The budget is ten times the steps measured."""
+    s = run(tmp_path, "--env", "tests.dot_env:Dot", *PIXEL_AC_FLAGS, "--algo", algo,
+            "--target-window", "50", "--target-return", "18", "--total-steps", "400000")
+    assert s["solved"] and s["algo"] == algo, s
 
 
+@pytest.mark.timeout(900)
 def test_a3c_cnn_lstm_learns_catch_where_the_reward_comes_26_steps_after_the_move(tmp_path):
     """The pixel actor-critic preset's settings on tests/catch_env.py: a 2x2 ball falls for up
     to 26 steps and only the catch scores, as a point in Pong. Random play scores about -8 of
-    +10; measured once, +5 after about 2 minutes (380k steps) on 2 cores."""
+    +10; two runs reached +4 after 319k and 369k steps and +9 by 500k (2,700 steps/s on 2
+    cores); the budget is 1.2M steps."""
     s = run(tmp_path, "--env", "tests.catch_env:Catch", *PIXEL_AC_FLAGS, "--no-rms-eps-inside",
-            "--target-window", "20", "--target-return", "4", "--time-limit", "240",
-            timeout=420)
+            "--target-window", "20", "--target-return", "4", "--total-steps", "1200000",
+            timeout=840)
     assert s["solved"], s
 
 

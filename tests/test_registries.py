@@ -1,0 +1,96 @@
+"""The two registries: every algorithm record names halves that exist and fit together, and a
+new env family is one record that everything else then finds."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+
+import pytest
+
+from a3c.algorithms import ALGORITHMS, Algorithm, algorithm, load, register
+from a3c.config import GROUPS
+from a3c.errors import UserError
+from a3c.presets import preset_for
+from a3c.protocol import KINDS
+from envs import FAMILIES, Family, family_of, frame_stack, make_env, make_vec_env
+from envs.families import prefixed, register_family
+from learner.base import Rule
+from tests.conftest import CountEnv
+
+AGENT_ARGS = ["cfg", "stepper", "flat", "slot", "seed"]
+
+
+@pytest.mark.parametrize("name", list(ALGORITHMS))
+def test_every_record_names_halves_that_exist(name):
+    record = ALGORITHMS[name]
+    rule = load(record.rule)
+    assert inspect.isclass(rule) and issubclass(rule, Rule)
+    assert list(inspect.signature(rule).parameters) == ["model", "cfg", "env"]
+    agent = load(record.agent)
+    assert list(inspect.signature(agent).parameters) == AGENT_ARGS
+    assert callable(agent.produce) and callable(agent.on_env_steps)
+    assert list(inspect.signature(load(record.model)).parameters) == ["cfg", "obs_space",
+                                                                      "action_space"]
+    assert record.payload in KINDS
+    assert set(record.groups) <= {g.attr for g in GROUPS}
+
+
+def test_an_unknown_algorithm_is_one_clear_error_and_names_are_unique():
+    with pytest.raises(UserError, match="--algo must be one of a3c, a2c, ppo"):
+        algorithm("a4c")
+    with pytest.raises(ValueError, match="registered twice"):
+        register(dataclasses.replace(ALGORITHMS["a3c"]))
+    with pytest.raises(ValueError, match="unknown config groups"):
+        register(Algorithm("x", "", "gradients", "", "", "", groups=("nope",)))
+    assert "x" not in ALGORITHMS
+
+
+class Toy(CountEnv):
+    metadata = {"render_modes": []}
+
+
+@pytest.fixture
+def toy_family():
+    """A family of this test's own, registered as a family module registers its record."""
+    record = register_family(Family(
+        "toy", "a test's own family", ("toy:short",), prefixed("toy"),
+        lambda spec, training=True, **kw: Toy(length={"short": 3, "long": 9}[spec[4:]], **kw),
+        presets={"a3c": {"t_max": 3, "lr": 0.5}}, priority=10))
+    yield record
+    del FAMILIES["toy"]
+
+
+def test_a_new_family_is_one_record(toy_family):
+    assert family_of("toy:long") == "toy" and family_of("CartPole-v1") == "gym"
+    env = make_env("toy:long")
+    env.reset(seed=0)
+    assert sum(env.step(0)[2] for _ in range(9)) == 1  # ends after 9 steps
+    venv = make_vec_env("toy:short", 3)
+    try:
+        obs, _ = venv.reset(seed=0)
+        # its maker records no episode statistics: the stepper counts rewards
+        assert obs.shape == (3, 1) and venv.metadata["episode_stats"] == "rewards"
+    finally:
+        venv.close()
+    assert preset_for("toy:short", "a3c") == ({"t_max": 3, "lr": 0.5}, "preset toy/a3c")
+    assert preset_for("toy:short", "ppo") == ({}, "")  # not pixel: no pixel preset under it
+    assert frame_stack("toy:short", {"frame_stack": 4}) == 1
+    with pytest.raises(UserError, match="bad --env-kwargs for toy:short"):
+        make_env("toy:short", no_such_kwarg=1)
+    with pytest.raises(ValueError, match="registered twice"):
+        register_family(toy_family)
+
+
+def test_pixel_families_get_the_pixel_presets_under_their_own():
+    for name, f in FAMILIES.items():
+        spec = f.examples[0]
+        values, label = preset_for(spec, "a3c")
+        if f.pixel:
+            assert values["lstm"] is True and values["pixel_norm"] == "frame", name
+            assert label == f"preset {name}/a3c"
+            assert frame_stack(spec, {"frame_stack": 4}) == 4
+        else:
+            assert frame_stack(spec, {"frame_stack": 4}) == 1
+    assert preset_for("PongNoFrameskip-v4", "a3c")[0]["t_max"] == 20  # atari's own, on top
+    assert preset_for("VizdoomBasic-v1", "a3c")[0]["t_max"] == 5
