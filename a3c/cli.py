@@ -269,8 +269,7 @@ def cmd_config(ns: argparse.Namespace) -> int:
 def cmd_launch(ns: argparse.Namespace) -> int:
     from a3c.launcher import launch
 
-    r = resolved(ns)
-    return launch(r.cfg, r.learner, r.launch)
+    return launch(resolved(ns))
 
 
 def cmd_eval(ns: argparse.Namespace) -> int:

@@ -42,7 +42,12 @@ class StopConfig:
                              "'auto' (the env's reward_threshold) or 'none'")
     target_window: int = opt(20, "episodes in the running mean compared to --target-return",
                              minimum=1)
-    eval_episodes: int = opt(20, "episodes of the final evaluation (0 skips it)", minimum=0)
+    eval_episodes: int = opt(20, "episodes of the final evaluation, spread over the workers (0 "
+                             "skips it)", minimum=0)
+    eval_every: int = opt(0, "also evaluate every this many env steps during training (eval/* "
+                          "in TensorBoard and metrics.csv; the best parameters kept as "
+                          "checkpoints/best.pt; 0: never)", minimum=0)
+    eval_every_episodes: int = opt(5, "episodes of each evaluation during training", minimum=1)
     eval_greedy: bool = opt(False, "evaluate with the most likely action instead of sampling "
                             "(sampling is the policy the stop rule judged; dqn and qlearn "
                             "always evaluate greedily)")
@@ -266,6 +271,9 @@ class WorkerOptions:
     """How a worker process finds its learner; the run's config comes in the welcome."""
 
     connect: str = opt("tcp://127.0.0.1:5555", "learner address to connect to")
+    join: str = opt("", "a run folder on this host: wait until its learner listens, connect to "
+                    "the address it bound and accept no other run (launch starts its workers "
+                    "so; --connect is then not used)")
     workers: int = opt(1, "worker processes to start on this host", minimum=1)
     index: int = opt(0, "index of this worker on its host (names it in logs)", minimum=0)
     name: str = opt("", "this worker's identity on the wire (default: host-pid-index); launch "

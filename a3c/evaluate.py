@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -15,7 +16,16 @@ MAX_EVAL_ENVS = 32
 
 def evaluate(model: Model, spec: str, episodes: int, *, seed: int,
              env_kwargs: dict[str, Any] | None = None, greedy: bool = False) -> list[float]:
-    """Returns of ``episodes`` episodes, each env running its fixed share of them.
+    """Returns of ``episodes`` episodes (see ``evaluate_episodes``)."""
+    return [ret for ret, _ in evaluate_episodes(model, spec, episodes, seed=seed,
+                                                env_kwargs=env_kwargs, greedy=greedy)]
+
+
+def evaluate_episodes(model: Model, spec: str, episodes: int, *, seed: int,
+                      env_kwargs: dict[str, Any] | None = None, greedy: bool = False,
+                      tick: Callable[[int], None] | None = None) -> list[tuple[float, int]]:
+    """(return, length) of ``episodes`` episodes in the evaluation env (no training-only
+    wrappers), each env running its fixed share of them; ``tick(done)`` runs after every step.
 
     Giving every env a quota (rather than keeping the first episodes to finish) avoids a
     bias toward short episodes.
@@ -33,15 +43,17 @@ def evaluate(model: Model, spec: str, episodes: int, *, seed: int,
     try:
         stepper = Stepper(venv, model, seed)
         counted = np.zeros(n, dtype=np.int64)
-        returns: list[float] = []
+        out: list[tuple[float, int]] = []
         while (counted < quota).any():
             logits, _, next_state = stepper.policy()
             tr = stepper.advance(sample_actions(logits, greedy), next_state)
-            for i, ret, _ in tr.episodes:
+            for i, ret, length in tr.episodes:
                 if counted[i] < quota[i]:
-                    returns.append(float(ret))
+                    out.append((float(ret), int(length)))
                     counted[i] += 1
-        return returns
+            if tick is not None:
+                tick(len(out))
+        return out
     finally:
         venv.close()
 

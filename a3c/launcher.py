@@ -6,8 +6,12 @@ watches the learner's status.json and prints the end. It never imports torch.
 
 The learner gets the config the launcher resolved as one YAML document on its standard input
 (``a3c learner --config -``), the same file ``a3c config --yaml`` prints, so nothing is rebuilt
-from flags. Each worker gets its name on the wire from here (``--name``), the name the status
-table shows for it, and keeps it across restarts.
+from flags. Without ``--bind`` the learner binds a free loopback port of its own choosing, so
+runs side by side never share one. The workers start beside the learner (their imports overlap
+its own) but connect only once it listens: ``a3c worker --join RUN_DIR`` reads the address it
+bound and its run id from its status.json and refuses the welcome of any other run. Each worker
+gets its name on the wire from here (``--name``), the name the status table shows for it, and
+keeps it across restarts. A start that fails removes the run folder it made.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -25,13 +30,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from a3c.config import LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions
+from a3c.config import WorkerOptions
 from a3c.errors import UserError
-from a3c.resolve import Resolved
+from a3c.resolve import DEFAULT, Resolved
 from a3c.runs import RunDir, default_run_dir, read_json
 from a3c.settings import to_argv
 from a3c.status import plain_line, rich_table
-from a3c.transport import connect_address, free_port
+from a3c.transport import check_bindable
+
+FREE_PORT = "tcp://127.0.0.1:*"  # the learner binds a port the system chooses
 
 POLL_S = 0.2
 PLAIN_EVERY_S = 2.0
@@ -94,19 +101,20 @@ class Child:
 class Launcher:
     """Spawns and supervises; the learner decides when the run ends."""
 
-    def __init__(self, cfg: TrainConfig, lopts: LearnerOptions, opts: LaunchOptions):
+    def __init__(self, resolved: Resolved):
         from envs import check_spec
 
+        cfg, lopts, opts = resolved.cfg, resolved.learner, resolved.launch
         check_spec(cfg.env)
         self.cfg, self.opts = cfg, opts
-        bind = lopts.bind
-        if bind.startswith("tcp://") and bind.rsplit(":", 1)[1] in ("*", "0"):
-            bind = f"{bind.rsplit(':', 1)[0]}:{free_port()}"
+        bind = FREE_PORT if resolved.sources.get("bind", DEFAULT) == DEFAULT else lopts.bind
+        check_bindable(bind)  # a busy --bind fails here, before any process starts
         self.run = RunDir(Path(lopts.run_dir) if lopts.run_dir
                           else default_run_dir(cfg.env, cfg.algo))
         if self.run.holds_run() and not lopts.resume:
             raise UserError(f"{self.run.path} already holds a run; pass a new --run-dir "
                             f"(or --resume {self.run.path} to continue it)")
+        self.made_folder = not self.run.path.exists()
         self.run.logs.mkdir(parents=True, exist_ok=True)
         self.lopts = dataclasses.replace(lopts, bind=bind, run_dir=str(self.run.path))
         py = [sys.executable, "-m", "a3c.cli"]
@@ -118,14 +126,14 @@ class Launcher:
         host = socket.gethostname()
         for i in range(opts.workers):
             name = f"{host}-{os.getpid()}-{i}"
-            wopts = WorkerOptions(connect=connect_address(bind), index=i, name=name,
-                                  keys=lopts.keys)
+            wopts = WorkerOptions(join=str(self.run.path), index=i, name=name, keys=lopts.keys)
             self.names.append(name)
             self.workers.append(Child(f"worker-{i}", [*py, "worker", *to_argv(wopts)],
                                       self.run.logs / f"worker-{i}.log"))
         self.interrupts = 0
         self.gave_up = False
         self.started = 0.0
+        self.listened = False  # the learner has served (its status.json names it)
 
     def on_signal(self, signum: int, frame: Any) -> None:
         self.interrupts += 1
@@ -175,6 +183,10 @@ class Launcher:
             while self.learner.alive():
                 now = time.monotonic()
                 status = read_json(self.run.status)
+                if isinstance(status, dict) and self.learner.proc is not None \
+                        and status.get("pid") != self.learner.proc.pid:
+                    status = None  # a previous learner's (a resumed run): not ours yet
+                self.listened = self.listened or status is not None
                 self._restart_workers(now, status if isinstance(status, dict) else {})
                 if isinstance(status, dict):
                     if display is not None:
@@ -228,11 +240,12 @@ class Launcher:
             pass
 
     def _shutdown(self) -> None:
-        """Give the learner time to finish, then workers their stop, then force."""
+        """Give the learner time to finish, then workers their stop, then force. Workers of
+        a learner that never listened wait for nothing: they are told to go at once."""
         self._wait_learner(LEARNER_GRACE_S)
         self.learner.signal(signal.SIGKILL)
-        for sig, grace in ((None, WORKER_GRACE_S), (signal.SIGTERM, 2.0),
-                           (signal.SIGKILL, 2.0)):
+        steps = ((None, WORKER_GRACE_S), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0))
+        for sig, grace in steps if self.listened else steps[1:]:
             deadline = time.monotonic() + grace
             for w in self.workers:
                 if sig is not None:
@@ -251,6 +264,8 @@ class Launcher:
         code = self.learner.proc.returncode if self.learner.proc is not None else 1
         fresh = self.run.summary.exists() and self.run.summary.stat().st_mtime >= self.started
         summary = read_json(self.run.summary) if fresh else None
+        if not isinstance(summary, dict) and not self.listened:
+            return self._failed_start(code)
         if not isinstance(summary, dict):
             print(f"launch: the learner exited with {code} before finishing the run; "
                   f"its log ({self.learner.log_path}) ends:", file=sys.stderr)
@@ -260,6 +275,21 @@ class Launcher:
         if self.gave_up:
             return 1
         return code
+
+
+    def _failed_start(self, code: int | None) -> int:
+        """The learner never served: say why in its own words, and leave no half-made run
+        folder (one that this launch made and nothing wrote a run into)."""
+        log = _tail(self.learner.log_path, 40)
+        errors = [line for line in log.splitlines() if line.startswith("error: ")]
+        if errors:
+            print(errors[-1], file=sys.stderr, flush=True)
+        else:
+            print(f"launch: the learner exited with {code} before it listened; its log "
+                  f"ends:\n{log}", file=sys.stderr, flush=True)
+        if self.made_folder and not self.run.holds_run():
+            shutil.rmtree(self.run.path, ignore_errors=True)
+        return code if code else 1
 
 
 def summary_text(s: dict[str, Any]) -> str:
@@ -277,8 +307,17 @@ def summary_text(s: dict[str, Any]) -> str:
         f"episodes in {s['wall_s']:.1f}s of training",
     ]
     if s.get("eval_episodes"):
+        how = "the most likely actions" if s.get("eval_greedy") else "actions sampled"
         lines.append(f"  evaluation: {s['eval_return_mean']:.2f} +/- {s['eval_return_std']:.2f} "
                      f"over {s['eval_episodes']} episodes")
+        lines.append(f"  (the stop rule judges the mean of the last {s.get('target_window')} "
+                     f"training episodes; the evaluation plays {s['eval_episodes']} new episodes "
+                     f"of the final parameters, {how})")
+    best = s.get("best_eval")
+    if best:
+        lines.append(f"  best evaluation during training: {best['mean']:.2f} over "
+                     f"{best['episodes']} episodes at {best['env_steps']:,} env steps "
+                     f"({best['checkpoint']})")
     lines += [f"  run folder:  {s['run_dir']}",
               f"  checkpoint:  {s['checkpoint']}",
               f"  TensorBoard: tensorboard --logdir {s['tensorboard_logdir']}"]
@@ -292,6 +331,6 @@ def _tail(path: Path, lines: int = 15) -> str:
         return "(no log)"
 
 
-def launch(cfg: TrainConfig, lopts: LearnerOptions, opts: LaunchOptions) -> int:
+def launch(resolved: Resolved) -> int:
     """Run ``launch`` to its end; the exit code."""
-    return Launcher(cfg, lopts, opts).run_all()
+    return Launcher(resolved).run_all()

@@ -37,6 +37,9 @@ COLUMNS = (
     "losses/q_mean",
     "losses/replay_size",
     "losses/epsilon",  # dqn and qlearn workers' exploration
+    "eval/mean_return",  # an evaluation during training (--eval-every) that ended here
+    "eval/std_return",
+    "eval/episodes",
     "transport/staleness",
     "transport/dropped_stale",
     "transport/sync_missed",

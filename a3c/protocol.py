@@ -32,9 +32,12 @@ HEARTBEAT = "heartbeat"  # worker -> learner: still alive; body: stats
 STATS = "stats"  # worker -> learner: episodes and counters only
 ERROR = "error"  # either way: body {"reason": code, "detail": text}
 STOP = "stop"  # learner -> worker: the run is over (body: why)
+EVAL = "eval"  # learner -> worker, answering a payload: evaluate these parameters (body: id,
+#               episodes, seed, greedy; tensor: params)
+EVALUATED = "evaluated"  # worker -> learner: the returns and lengths of those episodes
 
 KINDS = frozenset({HELLO, WELCOME, GRADIENTS, ROLLOUT, TRANSITIONS, PARAMS, HEARTBEAT, STATS,
-                   ERROR, STOP})
+                   ERROR, STOP, EVAL, EVALUATED})
 
 DTYPES = frozenset({"float32", "float16", "bfloat16", "float64", "uint8", "int8", "int32",
                     "int64", "bool"})
@@ -275,6 +278,37 @@ def parse_stats(body: Mapping[str, Any]) -> Stats:
         raise ProtocolError("body", "losses must map names to finite numbers")
     return Stats(steps=steps, episodes=parsed, sps=float(sps), wait_s=float(wait_s),
                  losses={k: float(v) for k, v in losses.items()})
+
+
+@dataclass
+class EvalRequest:
+    """What an EVAL message asks of a worker."""
+
+    id: int
+    episodes: int
+    seed: int
+    greedy: bool
+
+
+def parse_eval_request(body: Mapping[str, Any]) -> EvalRequest:
+    ident, episodes, seed = body.get("id"), body.get("episodes"), body.get("seed")
+    greedy = body.get("greedy")
+    if not (_is_int(ident) and _is_int(episodes) and _is_int(seed)) or episodes < 1 \
+            or episodes > MAX_EPISODES_PER_MESSAGE or not isinstance(greedy, bool):
+        raise ProtocolError("body", "eval needs id, episodes (>= 1), seed and greedy")
+    return EvalRequest(ident, episodes, seed, greedy)
+
+
+def parse_evaluated(body: Mapping[str, Any]) -> tuple[int, list[float], list[int]]:
+    """The evaluation id, returns and lengths an EVALUATED message reports."""
+    ident, returns, lengths = body.get("id"), body.get("returns"), body.get("lengths")
+    if not _is_int(ident) or not isinstance(returns, list) or not isinstance(lengths, list) \
+            or len(returns) != len(lengths) or len(returns) > MAX_EPISODES_PER_MESSAGE:
+        raise ProtocolError("body", "evaluated needs id, and returns and lengths of one size")
+    if not all(_finite_number(r) for r in returns) or not all(
+            _is_int(n) and n >= 0 for n in lengths):
+        raise ProtocolError("body", "evaluated returns must be finite, lengths counts")
+    return ident, [float(r) for r in returns], [int(n) for n in lengths]
 
 
 def _finite_number(x: Any) -> bool:

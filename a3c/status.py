@@ -16,6 +16,13 @@ def _fmt(v: Any, digits: int = 1) -> str:
     return str(v)
 
 
+def _ret(v: Any) -> str:
+    """A return or target with the digits that tell them apart (0.8999 is not 0.9)."""
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        return _fmt(v)
+    return f"{v:.0f}" if abs(v) >= 1000 else f"{v:.4g}"
+
+
 def progress(status: dict[str, Any]) -> tuple[float, str]:
     """Fraction toward the nearest stop rule, and that rule's name."""
     best, name = status.get("env_steps", 0) / max(status.get("total_steps") or 1, 1), "steps"
@@ -37,13 +44,17 @@ def plain_line(status: dict[str, Any]) -> str:
         "sps": _fmt(status.get("sps"), 0),
         "updates": status.get("updates"),
         "updates_per_s": _fmt(status.get("updates_per_s")),
-        "return": _fmt(status.get("return_window")),
-        "target": _fmt(status.get("target")),
+        "return": _ret(status.get("return_window")),
+        "target": _ret(status.get("target")),
         "episodes": status.get("episodes"),
         "staleness": _fmt(status.get("staleness"), 2),
         "rejected": sum((status.get("rejected") or {}).values()),
         "workers": len(status.get("workers") or []),
     }
+    ev = status.get("evaluation")
+    if isinstance(ev, dict):  # episodes played of an evaluation running now
+        fields["eval"] = f"{ev.get('done')}/{ev.get('total')}"
+        fields["eval_s"] = _fmt(ev.get("elapsed_s"))
     return " ".join(f"{k}={v}" for k, v in fields.items())
 
 
@@ -60,9 +71,13 @@ def rich_table(status: dict[str, Any], processes: dict[str, str]) -> Any:
 
     frac, rule = progress(status)
     head = Table.grid(padding=(0, 2))
+    ev = status.get("evaluation")
+    where = f"{frac * 100:5.1f}% toward the {rule} limit"
+    if isinstance(ev, dict):
+        where = (f"{ev.get('kind')} evaluation: {ev.get('done')}/{ev.get('total')} episodes, "
+                 f"{_fmt(ev.get('elapsed_s'))}s")
     head.add_row(f"[bold]{status.get('algo', '?')}[/] on [bold]{status.get('env', '?')}[/]",
-                 f"state: {status.get('state', 'starting')}",
-                 f"{frac * 100:5.1f}% toward the {rule} limit")
+                 f"state: {status.get('state', 'starting')}", where)
     bar = ProgressBar(total=1.0, completed=frac, width=60)
     totals = Table(box=None, show_header=True, header_style="bold")
     for col in ("wall s", "steps", "steps/s", "updates", "upd/s", "return", "target",
@@ -70,8 +85,8 @@ def rich_table(status: dict[str, Any], processes: dict[str, str]) -> Any:
         totals.add_column(col, justify="right")
     totals.add_row(_fmt(status.get("wall_s")), f"{status.get('env_steps', 0):,}",
                    _fmt(status.get("sps"), 0), f"{status.get('updates', 0):,}",
-                   _fmt(status.get("updates_per_s")), _fmt(status.get("return_window")),
-                   _fmt(status.get("target")), str(status.get("episodes", 0)),
+                   _fmt(status.get("updates_per_s")), _ret(status.get("return_window")),
+                   _ret(status.get("target")), str(status.get("episodes", 0)),
                    _fmt(status.get("staleness"), 2),
                    str(sum((status.get("rejected") or {}).values())))
     workers = Table(box=None, show_header=True, header_style="bold")

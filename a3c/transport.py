@@ -7,6 +7,7 @@ and every receive is preceded by a poll with a timeout (see the callers).
 
 from __future__ import annotations
 
+import errno
 import socket
 from typing import Any
 
@@ -51,11 +52,28 @@ def connect_address(bind: str) -> str:
     return f"tcp://{host}:{port}"
 
 
-def free_port() -> int:
-    """A TCP port free on loopback right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def check_bindable(address: str) -> None:
+    """A UserError, in one line, when a tcp:// address cannot be bound now (its port taken):
+    checked before a learner (and its workers) start, so a busy --bind fails at once."""
+    if not address.startswith("tcp://"):
+        return
+    host, port = address[6:].rsplit(":", 1)
+    if port == "*":
+        return
+    host = host.strip("[]")
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    if host == "*":
+        host = "::" if family == socket.AF_INET6 else "0.0.0.0"
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as ZeroMQ binds
+        try:
+            s.bind((host, int(port)))
+        except OSError as e:
+            if e.errno == errno.EADDRINUSE:
+                raise UserError(f"address {address} is already in use (another learner?); "
+                                "pass --bind with a free port, or leave --bind out and launch "
+                                "picks one") from None
+            raise UserError(f"cannot bind {address}: {e.strerror}") from None
 
 
 def _socket(ctx: zmq.Context, kind: int, max_bytes: int) -> zmq.Socket:

@@ -18,7 +18,7 @@ import zmq
 from a3c.algorithms import algorithm, load
 from a3c.config import LearnerOptions, TrainConfig
 from a3c.errors import UserError
-from a3c.evaluate import evaluate
+from a3c.evaluate import evaluate_episodes
 from a3c.keys import server_keys, start_authenticator
 from a3c.metrics import MetricsLogger
 from a3c.models import build_model, configure_torch, signature_extra
@@ -29,12 +29,11 @@ from a3c.settings import target_value
 from a3c.transport import bind_router, is_loopback
 from envs import env_info
 from learner.base import Rule
-from learner.reporting import Reporter
+from learner.evaluation import SHARE_SEED_STRIDE, Share
 from learner.run import LearnerRun, Restored, restore
-from learner.server import LearnerServer, make_server
+from learner.server import EVAL_SEED_OFFSET, LearnerServer, make_server
 from learner.stoprules import StopRules
 
-EVAL_SEED_OFFSET = 1_000_000
 _T0 = time.monotonic()
 
 
@@ -112,12 +111,12 @@ def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
     reason = server.serve()
     reporter.state = "stopping"
     reporter.write_metrics(time.monotonic())
-    server.stop_workers()
     ckpt = run.checkpoint()
     c = run.counters
     log(f"stopped ({reason}) after {c.env_steps:,} env steps, {c.updates:,} updates, "
         f"{c.train_wall_s:.1f}s; checkpoint {ckpt}")
-    returns = _final_evaluation(run, reporter) if reason != "interrupted" else []
+    returns = _final_evaluation(run, server) if reason != "interrupted" else []
+    server.stop_workers()
     cfg, folder = run.cfg, run.folder
     run.write_summary({
         "solved": reason == "target", "stop_reason": reason, "algo": cfg.algo,
@@ -128,6 +127,9 @@ def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
         "eval_return_mean": _mean(returns) if returns else None,
         "eval_return_std": _std(returns) if returns else None,
         "eval_episodes": len(returns),
+        "eval_greedy": cfg.stop.eval_greedy or run.rule.model.greedy_only,
+        "target_window": cfg.stop.target_window,
+        "best_eval": run.best,
         "checkpoint": str(ckpt), "tensorboard_logdir": str(folder.path),
         "dropped_stale": c.dropped_stale, "sync_missed": c.sync_missed,
         "rejected": dict(c.rejected),
@@ -142,17 +144,40 @@ def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
     return 0 if reason != "interrupted" else 130
 
 
-def _final_evaluation(run: LearnerRun, reporter: Reporter) -> list[float]:
-    cfg = run.cfg
-    if cfg.stop.eval_episodes <= 0:
+def _final_evaluation(run: LearnerRun, server: LearnerServer) -> list[float]:
+    """--eval-episodes episodes of the final policy, spread over the live workers; what no
+    worker played (none left, one lost) the learner plays itself."""
+    cfg, reporter = run.cfg, server.reporter
+    total = cfg.stop.eval_episodes
+    if total <= 0:
         return []
     reporter.state = "evaluating"
     reporter.write_status()
-    run.rule.model.eval()
-    returns = evaluate(run.rule.model, cfg.env, cfg.stop.eval_episodes,
-                       seed=cfg.seed + EVAL_SEED_OFFSET, env_kwargs=cfg.env_kwargs,
-                       greedy=cfg.stop.eval_greedy)
-    log(f"evaluation over {len(returns)} episodes: {_mean(returns):.2f} +/- {_std(returns):.2f}")
+    t0 = time.monotonic()
+    ev = server.evaluate_final(total)
+    episodes = ev.episodes()
+    missing = total - len(episodes)
+    if missing:
+        log(f"evaluation: {len(episodes)} of {total} episodes came from workers; playing "
+            f"{missing} here")
+        share = Share(missing, cfg.seed + EVAL_SEED_OFFSET + SHARE_SEED_STRIDE * len(ev.shares),
+                      sent=True)
+        ev.shares[b"(learner)"] = share
+        server.evaluator.current = ev  # the status shows this share's progress too
+
+        def tick(done: int) -> None:
+            share.done = done
+            if time.monotonic() - reporter.last_status >= 0.5:
+                reporter.write_status()
+
+        run.rule.model.eval()
+        share.results = evaluate_episodes(run.rule.model, cfg.env, missing, seed=share.seed,
+                                          env_kwargs=cfg.env_kwargs,
+                                          greedy=cfg.stop.eval_greedy, tick=tick)
+        server.evaluator.current = None
+    returns = [ret for ret, _ in ev.episodes()]
+    log(f"evaluation over {len(returns)} episodes in {time.monotonic() - t0:.1f}s: "
+        f"{_mean(returns):.2f} +/- {_std(returns):.2f}")
     return returns
 
 
@@ -161,7 +186,7 @@ def _install_signal_handlers(server: LearnerServer) -> None:
 
     def handler(signum: int, frame: FrameType | None) -> None:
         if server.stop.reason is None:
-            server.request_stop("interrupted")
+            server.stop.request("interrupted")
             log(f"got signal {signum}; stopping after a final checkpoint")
         else:
             raise KeyboardInterrupt

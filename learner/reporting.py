@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import socket
+import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -14,6 +15,7 @@ from a3c.metrics import COLUMNS, REJECT_COUNTERS, MetricsLogger
 from a3c.runs import write_json
 from a3c.status import plain_line
 from learner.base import Outcome
+from learner.evaluation import Evaluation, Evaluator
 from learner.roster import Roster
 from learner.run import LearnerRun
 
@@ -35,6 +37,7 @@ class Interval:
     bytes_in: int = 0
     bytes_out: int = 0
     wait_s: float = 0.0
+    evaluation: dict[str, float | None] = field(default_factory=dict)  # one that ended here
 
     def add_losses(self, losses: dict[str, float]) -> None:
         for k, v in losses.items():
@@ -44,10 +47,12 @@ class Interval:
 class Reporter:
     """Interval sums and their outputs, for one run served by one learner."""
 
-    def __init__(self, run: LearnerRun, roster: Roster, metrics: MetricsLogger | None, *,
-                 endpoint: str, log: Callable[[str], None], lines: bool = False):
+    def __init__(self, run: LearnerRun, roster: Roster, evaluator: Evaluator,
+                 metrics: MetricsLogger | None, *, endpoint: str, log: Callable[[str], None],
+                 lines: bool = False):
         self.run = run
         self.roster = roster
+        self.evaluator = evaluator
         self.metrics = metrics
         self.endpoint = endpoint
         self.log = log
@@ -70,6 +75,27 @@ class Reporter:
     def outcome(self, outcome: Outcome) -> None:
         self.interval.staleness.extend(outcome.staleness)
         self.interval.add_losses(outcome.stats)
+
+    def evaluated(self, ev: Evaluation) -> None:
+        """A periodic evaluation ended: a metrics row now, with eval/*, and a line in the
+        log."""
+        returns = ev.returns()
+        self.interval.evaluation = {
+            "eval/mean_return": _mean(returns),
+            "eval/std_return": statistics.pstdev(returns) if len(returns) > 1 else None,
+            "eval/episodes": float(len(returns))}
+        self.write_metrics(time.monotonic())
+        self.log(f"evaluation {ev.id}: {self.eval_line(ev)}")
+
+    @staticmethod
+    def eval_line(ev: Evaluation) -> str:
+        returns = ev.returns()
+        if not returns:
+            return f"no episodes came back (version {ev.version})"
+        std = statistics.pstdev(returns) if len(returns) > 1 else 0.0
+        return (f"{statistics.fmean(returns):.2f} +/- {std:.2f} over {len(returns)} episodes "
+                f"(version {ev.version}, {ev.env_steps:,} env steps, "
+                f"{time.monotonic() - ev.started:.1f}s)")
 
     def periodic(self, now: float) -> None:
         """Metrics every --log-every seconds, status.json twice a second, a log line."""
@@ -111,6 +137,7 @@ class Reporter:
         for k, v in iv.losses.items():
             if f"losses/{k}" in COLUMNS:
                 values[f"losses/{k}"] = _mean(v)
+        values.update(iv.evaluation)
         if self.metrics is not None:
             self.metrics.row(self.run.wall_s(), c.env_steps, c.updates, values)
         self.last_metrics = now
@@ -120,13 +147,17 @@ class Reporter:
         """The learner's live state as a JSON-able dict (status.json, the launcher's table)."""
         now = time.monotonic()
         run, c, cfg = self.run, self.run.counters, self.run.cfg
+        training = self.state == "training"  # rates mean nothing once training is over
+        ev = self.evaluator.current
         return {
             "run_id": run.run_id, "state": self.state, "endpoint": self.endpoint,
             "pid": os.getpid(), "host": socket.gethostname(),
             "algo": cfg.algo, "env": cfg.env,
             "wall_s": round(run.wall_s(), 3), "env_steps": c.env_steps,
             "updates": c.updates, "version": run.rule.version, "episodes": c.episodes,
-            "sps": round(self.rates[0], 1), "updates_per_s": round(self.rates[1], 2),
+            "sps": round(self.rates[0], 1) if training else None,
+            "updates_per_s": round(self.rates[1], 2) if training else None,
+            "evaluation": ev.status(now) if ev is not None else None,
             "return_window": run.stop.window(), "target": run.stop.target,
             "target_window": cfg.stop.target_window, "total_steps": cfg.stop.total_steps,
             "time_limit": cfg.stop.time_limit, "staleness": _mean(self.interval.staleness),

@@ -5,6 +5,8 @@ a3c.checkpoint the crash-safe writes)."""
 from __future__ import annotations
 
 import dataclasses
+import io
+import statistics
 import time
 import uuid
 from collections import Counter
@@ -18,11 +20,13 @@ import torch
 from a3c.checkpoint import load_checkpoint, save_checkpoint, set_aside
 from a3c.config import TrainConfig
 from a3c.errors import UserError
-from a3c.runs import RunDir, write_json
+from a3c.runs import RunDir, atomic_write, write_json
 from learner.base import Rule
+from learner.evaluation import Evaluation
 from learner.stoprules import StopRules
 
 CHECKPOINT_FORMAT = 1
+BEST = "best.pt"
 
 
 @dataclass
@@ -95,6 +99,7 @@ class LearnerRun:
         self.wall0 = self.counters.train_wall_s
         self.last_checkpoint = self.started
         self.last_checkpoint_updates = self.counters.updates
+        self.best: dict[str, Any] | None = None  # the best periodic evaluation (best.pt)
 
     def begin(self) -> None:
         """Start the training clock (serving begins; setting up is not training)."""
@@ -127,6 +132,23 @@ class LearnerRun:
         if (now - self.last_checkpoint >= self.cfg.run.checkpoint_every
                 or (every and self.counters.updates >= self.last_checkpoint_updates + every)):
             self.checkpoint()
+
+    def save_best(self, ev: Evaluation) -> Path:
+        """checkpoints/best.pt: the parameters of the best evaluation so far (a checkpoint
+        `a3c eval` and `a3c play` load), written atomically."""
+        returns = ev.returns()
+        payload = {"format": CHECKPOINT_FORMAT, "run_id": self.run_id,
+                   "signature": self.signature, "config": dataclasses.asdict(self.cfg),
+                   "model": ev.state, "version": ev.version, "env_steps": ev.env_steps,
+                   "eval_returns": returns}
+        buf = io.BytesIO()
+        torch.save(payload, buf)
+        path = self.folder.checkpoints / BEST
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, buf.getvalue())
+        self.best = {"mean": statistics.fmean(returns), "episodes": len(returns),
+                     "env_steps": ev.env_steps, "version": ev.version, "checkpoint": str(path)}
+        return path
 
     def write_summary(self, summary: dict[str, Any]) -> None:
         write_json(self.folder.summary, summary)

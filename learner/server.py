@@ -21,6 +21,7 @@ from a3c.algorithms import Algorithm, algorithm
 from a3c.metrics import MetricsLogger
 from a3c.protocol import (
     ERROR,
+    EVALUATED,
     HEARTBEAT,
     HELLO,
     PARAMS,
@@ -32,24 +33,28 @@ from a3c.protocol import (
     Stats,
     decode,
     error_message,
+    parse_evaluated,
     parse_stats,
 )
 from a3c.settings import nested
 from a3c.transport import recv, send
 from learner.base import Outcome
+from learner.evaluation import Evaluation, Evaluator
 from learner.reporting import Reporter
 from learner.roster import Roster, WorkerEntry
 from learner.run import LearnerRun
 
 DRAIN_LIMIT = 256  # messages handled per poll before replies are flushed
 PERIODIC_S = 0.25
+EVAL_SEED_OFFSET = 1_000_000  # evaluation envs never share the training envs' seeds
 
 
 class LearnerServer:
-    """Serves one run on a bound ROUTER until a stop rule fires or ``request_stop``."""
+    """Serves one run on a bound ROUTER until a stop rule fires (or ``stop.request``)."""
 
     def __init__(self, sock: zmq.Socket, algo: Algorithm, run: LearnerRun, roster: Roster,
-                 reporter: Reporter, *, max_bytes: int, log: Callable[[str], None]):
+                 reporter: Reporter, evaluator: Evaluator, *, max_bytes: int,
+                 log: Callable[[str], None]):
         self.sock = sock
         self.algo = algo
         self.run = run
@@ -58,37 +63,40 @@ class LearnerServer:
         self.counters = run.counters
         self.roster = roster
         self.reporter = reporter
+        self.evaluator = evaluator
         self.max_bytes = max_bytes
         self.log = log
         self.config_body = nested(run.cfg)  # sent in every welcome
         self.waiting: dict[bytes, int] = {}  # worker -> seq of its unanswered payload
         self.replies: dict[bytes, int] = {}  # answers due at the next flush
         self.last_periodic = 0.0
-
-    def request_stop(self, reason: str) -> None:
-        self.stop.request(reason)
+        self.final = False  # training is over: payloads are answered, not learned from
 
     def serve(self) -> str:
         """Run until stopped; returns the stop reason."""
         self.run.begin()
         self.log(f"run {self.run.run_id} listening on {self.reporter.endpoint}")
         while self.stop.reason is None:
-            if self.sock.poll(50, zmq.POLLIN):
-                for _ in range(DRAIN_LIMIT):
-                    try:
-                        frames = recv(self.sock)
-                    except zmq.Again:
-                        break
-                    self.handle(frames)
-                    if self.stop.reason is not None:
-                        break
-                self.flush_replies()
+            self.pump()
             now = time.monotonic()
             if now - self.last_periodic >= PERIODIC_S:
                 self.periodic(now)
         self.counters.train_wall_s = self.run.wall_s()
         assert self.stop.reason is not None
         return self.stop.reason
+
+    def pump(self) -> None:
+        """Handle what arrives within 50 ms (up to DRAIN_LIMIT messages), then reply."""
+        if self.sock.poll(50, zmq.POLLIN):
+            for _ in range(DRAIN_LIMIT):
+                try:
+                    frames = recv(self.sock)
+                except zmq.Again:
+                    break
+                self.handle(frames)
+                if self.stop.reason is not None and not self.final:
+                    break
+            self.flush_replies()
 
     def handle(self, frames: list[zmq.Frame]) -> None:
         """Decode, validate and dispatch one message; never raises on bad input."""
@@ -115,10 +123,14 @@ class LearnerServer:
             self.on_hello(identity, msg)
             return
         entry = self.known(identity, msg)
-        if msg.kind == self.algo.payload:
+        if msg.kind == self.algo.payload and self.final:
+            self.replies[identity] = msg.seq  # its answer: an evaluation share, or stop
+        elif msg.kind == self.algo.payload:
             self.on_payload(identity, entry, msg)
-        elif msg.kind == HEARTBEAT:
-            pass  # known() marked it seen
+        elif msg.kind == HEARTBEAT:  # known() marked it seen; it may say how far it evaluated
+            self.evaluator.progress(identity, msg.body.get("eval_id"), msg.body.get("eval_done"))
+        elif msg.kind == EVALUATED:
+            self.on_evaluated(identity, msg)
         elif msg.kind == STATS:
             self.record(entry, parse_stats(msg.body))
         elif msg.kind == ERROR:
@@ -172,7 +184,18 @@ class LearnerServer:
         self.reporter.interval.add_losses(stats.losses)
         entry.state = "training"
         self.waiting[identity] = msg.seq
-        self.apply(self.rule.submit(identity, msg, self.run.progress(), self.roster.live()))
+        # the workers playing an evaluation share do not train now
+        training = self.roster.live() - self.evaluator.busy()
+        self.apply(self.rule.submit(identity, msg, self.run.progress(), training))
+
+    def on_evaluated(self, identity: bytes, msg: Message) -> None:
+        """A worker's evaluation episodes; answered with parameters (or, at the end, STOP)."""
+        ident, returns, lengths = parse_evaluated(msg.body)
+        accepted = self.evaluator.report(identity, ident, list(zip(returns, lengths, strict=True)))
+        if not accepted and not 0 < ident < self.evaluator.ids:  # not a superseded one
+            raise ProtocolError("unexpected", f"no evaluation share {ident} of "
+                                              f"{len(returns)} episodes is open for this worker")
+        self.replies[identity] = msg.seq
 
     def apply(self, outcome: Outcome) -> None:
         """Count what the rule did, queue replies to the workers it released."""
@@ -210,6 +233,11 @@ class LearnerServer:
         snapshot: np.ndarray | None = None
         body = {"env_steps": self.counters.env_steps}
         for identity, seq in self.replies.items():
+            share = self.evaluator.request(identity, seq, self.run.run_id)
+            if share is not None or self.final:
+                self._send(identity, share or Message(STOP, run_id=self.run.run_id, seq=seq,
+                                                      body={"reason": self.stop.reason}))
+                continue
             entry = self.roster.get(identity)
             tensors = {}
             if entry is None or entry.version < version:
@@ -231,14 +259,46 @@ class LearnerServer:
 
     def periodic(self, now: float) -> None:
         """Time passes: synchronous rules go on without late workers, silent workers are
-        forgotten, the stop rules are checked, metrics and checkpoints fall due."""
+        forgotten, the stop rules are checked, evaluations, metrics and checkpoints fall due."""
         self.last_periodic = now
-        self.apply(self.rule.tick(now, self.roster.live(), self.run.progress()))
+        training = self.roster.live() - self.evaluator.busy()
+        self.apply(self.rule.tick(now, training, self.run.progress()))
         self.flush_replies()
         self.stop.check(self.counters.env_steps, self.run.wall_s())
         self.roster.forget_silent(now, self.run.cfg.run.heartbeat_timeout, self.waiting)
+        self.evaluator.give_up(self.roster.live())
+        cfg, c = self.run.cfg, self.counters
+        ev = self.evaluator.tick(sorted(self.roster.live()), c.env_steps,
+                                 cfg.seed + EVAL_SEED_OFFSET + c.env_steps)
+        if ev is not None:
+            self.reporter.evaluated(ev)
+            if self.evaluator.is_best(ev):
+                self.log(f"best evaluation so far: {self.reporter.eval_line(ev)}; saved "
+                         f"{self.run.save_best(ev)}")
         self.reporter.periodic(now)
         self.run.checkpoint_if_due(now)
+
+    def evaluate_final(self, episodes: int) -> Evaluation:
+        """Training is over: spread ``episodes`` of the final evaluation over the live workers
+        and wait until each share is played or given up (the caller plays what is missing)."""
+        self.final = True
+        cfg = self.run.cfg
+        self.evaluator.current = None  # a periodic one still running is superseded
+        ev = self.evaluator.start("final", sorted(self.roster.live()), episodes,
+                                  cfg.seed + EVAL_SEED_OFFSET, self.counters.env_steps,
+                                  cfg.stop.eval_greedy)
+        for identity, seq in list(self.waiting.items()):  # held at a barrier, or in flight
+            self.replies[identity] = seq
+        self.waiting.clear()
+        self.flush_replies()
+        while self.evaluator.current is not None and ev.open_shares():
+            self.pump()
+            now = time.monotonic()
+            self.roster.forget_silent(now, cfg.run.heartbeat_timeout, ())
+            self.evaluator.give_up(self.roster.live())
+            self.reporter.periodic(now)
+        self.evaluator.finished()
+        return ev
 
     def stop_workers(self) -> None:
         """Queue a STOP for every known worker (zmq sends them while the learner finishes)."""
@@ -268,6 +328,8 @@ def make_server(run: LearnerRun, sock: zmq.Socket, endpoint: str, *, max_bytes: 
                 ) -> LearnerServer:
     """The socket loop with its parts (roster, reporter) for one run on a bound socket."""
     roster = Roster(max_workers, log)
-    reporter = Reporter(run, roster, metrics, endpoint=endpoint, log=log, lines=status_lines)
-    return LearnerServer(sock, algorithm(run.cfg.algo), run, roster, reporter,
+    evaluator = Evaluator(run.cfg, run.rule, log)
+    reporter = Reporter(run, roster, evaluator, metrics, endpoint=endpoint, log=log,
+                        lines=status_lines)
+    return LearnerServer(sock, algorithm(run.cfg.algo), run, roster, reporter, evaluator,
                          max_bytes=max_bytes, log=log)

@@ -44,7 +44,7 @@ def server(tmp_path, port):
     thread = threading.Thread(target=srv.serve, daemon=True)
     thread.start()
     yield srv
-    srv.request_stop("test")
+    srv.stop.request("test")
     thread.join(5)
     sock.close(0)
     ctx.term()

@@ -24,6 +24,25 @@ def test_plain_line_parses_back():
     assert fields["state"] == "training" and float(fields["sps"]) == 6789
 
 
+def test_returns_show_the_digits_that_tell_them_from_the_target():
+    fields = parse_plain_line(plain_line({**STATUS, "return_window": 0.8999, "target": 0.9}))
+    assert fields["return"] == "0.8999" and fields["target"] == "0.9"
+    fields = parse_plain_line(plain_line({**STATUS, "return_window": -20.35, "target": 18.0}))
+    assert fields["return"] == "-20.35" and fields["target"] == "18"
+
+
+def test_an_evaluation_shows_its_progress_and_no_training_rates():
+    ev = {"id": 1, "kind": "final", "version": 7, "done": 12, "total": 20, "elapsed_s": 8.25}
+    status = {**STATUS, "state": "evaluating", "sps": None, "updates_per_s": None,
+              "evaluation": ev}
+    fields = parse_plain_line(plain_line(status))
+    assert fields["eval"] == "12/20" and fields["eval_s"] == "8.2"
+    assert fields["sps"] == "-" and fields["updates_per_s"] == "-"
+    console = Console(record=True, width=160)
+    console.print(rich_table(status, {}))
+    assert "final evaluation: 12/20 episodes" in console.export_text()
+
+
 def test_progress_follows_the_nearest_stop_rule():
     assert progress(STATUS) == (101.25 / 475.0, "return")
     assert progress({**STATUS, "return_window": None}) == (0.12345, "steps")

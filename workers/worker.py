@@ -13,6 +13,8 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
+from pathlib import Path
 from types import FrameType
 
 import torch
@@ -25,6 +27,8 @@ from a3c.models import build_model, configure_torch, signature_extra
 from a3c.params import FlatParams, model_signature
 from a3c.protocol import (
     ERROR,
+    EVAL,
+    EVALUATED,
     HEARTBEAT,
     HELLO,
     PARAMS,
@@ -33,13 +37,17 @@ from a3c.protocol import (
     Message,
     ProtocolError,
     Stats,
+    parse_eval_request,
     require,
 )
+from a3c.runs import read_json
 from a3c.settings import from_dict, to_argv
 from a3c.stepper import Stepper
+from a3c.transport import connect_address
 from envs import make_vec_env
 from workers.agents import Agent
 from workers.client import LearnerClient
+from workers.evaluate import EvalPlayer
 
 SEED_STRIDE = 1009
 MAX_BYTES = 1 << 30  # what a worker accepts from its learner (parameters can be large)
@@ -75,6 +83,7 @@ class Session:
         self.stepper = Stepper(self.venv, self.model, seed)
         self.agent: Agent = load(self.algo.agent)(cfg, self.stepper, self.flat, self.slot, seed)
         self.pipelined = self.algo.pipelined(cfg)
+        self.evaluator = EvalPlayer(cfg, obs_space, act_space)
         self.version = 0
         self.load(welcome)
 
@@ -97,11 +106,44 @@ class Session:
         self.venv.close()
 
 
-class Worker:
-    """The socket loop around a Session."""
+def await_learner(folder: str, patience: float, log: Callable[[str], None]) -> tuple[str, str]:
+    """The address and run id of the learner serving ``folder`` on this host, once it listens
+    (its status.json names a live process here); a UserError after ``patience`` seconds
+    (0: wait as long as it takes)."""
+    path = Path(folder) / "status.json"
+    start = time.monotonic()
+    said = False
+    while True:
+        status = read_json(path)
+        if isinstance(status, dict) and status.get("host") == socket.gethostname() \
+                and isinstance(status.get("pid"), int) and _alive(status["pid"]) \
+                and isinstance(status.get("endpoint"), str) and status.get("run_id"):
+            return connect_address(status["endpoint"]), str(status["run_id"])
+        if not said:
+            log(f"waiting for the learner of {folder} to listen")
+            said = True
+        if patience and time.monotonic() - start > patience:
+            raise UserError(f"no learner listened for {folder} within {patience:.0f}s")
+        time.sleep(0.05)
 
-    def __init__(self, opts: WorkerOptions):
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class Worker:
+    """The socket loop around a Session. With ``run_id`` it belongs to that run alone and
+    refuses the welcome of any other learner it finds at its address."""
+
+    def __init__(self, opts: WorkerOptions, run_id: str = ""):
         self.opts = opts
+        self.run_id = run_id
         self.name = opts.name or f"{socket.gethostname()}-{os.getpid()}-{opts.index}"
         curve = (client_keys(opts.keys, opts.key_name or f"worker-{opts.index}")
                  if opts.keys else None)
@@ -149,7 +191,12 @@ class Worker:
             reply = self.client.request(Message(HELLO, body={
                 "host": socket.gethostname(), "pid": os.getpid(), "index": self.opts.index,
                 "signature": sig}))
-            if reply is not None and reply.kind == WELCOME:
+            if reply is not None and reply.kind == WELCOME and self.run_id \
+                    and reply.run_id != self.run_id:
+                self.log(f"refused the welcome of run {reply.run_id}: this worker belongs to "
+                         f"run {self.run_id}")
+                time.sleep(min(self.opts.max_backoff, 1.0))
+            elif reply is not None and reply.kind == WELCOME:
                 self.lost_since = None
                 return reply
             if reply is not None and reply.kind == STOP:
@@ -226,11 +273,40 @@ class Worker:
         elif reply.kind == STOP:
             self.log(f"learner says stop ({reply.body.get('reason', '')})")
             return "stop"
+        elif reply.kind == EVAL:
+            try:
+                answer = self.evaluate(reply)
+            except ProtocolError as e:
+                self.log(f"bad evaluation request from the learner ({e}); reconnecting")
+                return "hello"
+            return self.on_reply(answer)
         elif reply.kind == ERROR:
             self.log(f"learner rejected our message: {reply.body.get('detail', reply.body)}")
             if reply.body.get("reason") in ("unknown_worker", "run_id"):
                 return "hello"
         return None
+
+    def evaluate(self, msg: Message) -> Message | None:
+        """Play the evaluation share ``msg`` asks for (heartbeating its progress), report the
+        episodes; the learner's answer to the report."""
+        s = self.session
+        assert s is not None
+        request = parse_eval_request(msg.body)
+        require(msg, {"params": (s.flat.numel,)}, {"params": "float32"})
+        client, interval = self.client, s.cfg.run.heartbeat_interval
+
+        def tick(done: int) -> None:
+            if time.monotonic() - client.last_send > interval:
+                client.send(Message(HEARTBEAT, version=s.version,
+                                    body={"eval_id": request.id, "eval_done": done}))
+
+        started = time.monotonic()
+        episodes = s.evaluator.play(msg.tensors["params"], request, tick)
+        self.log(f"evaluated version {msg.version}: {len(episodes)} episodes in "
+                 f"{time.monotonic() - started:.1f}s")
+        return client.request(Message(EVALUATED, version=s.version, body={
+            "id": request.id, "returns": [r for r, _ in episodes],
+            "lengths": [n for _, n in episodes]}))
 
 
 def _raise_shutdown(signum: int, frame: FrameType | None) -> None:
@@ -244,7 +320,17 @@ def run_worker(opts: WorkerOptions) -> int:
     configure_torch()
     signal.signal(signal.SIGTERM, _raise_shutdown)
     signal.signal(signal.SIGINT, _raise_shutdown)
-    return Worker(opts).run()
+    run_id = ""
+    if opts.join:
+        def say(text: str) -> None:
+            print(f"worker {opts.name or opts.index}: {text}", file=sys.stderr, flush=True)
+
+        try:
+            address, run_id = await_learner(opts.join, opts.give_up_after, say)
+        except Shutdown:
+            return 0
+        opts = dataclasses.replace(opts, connect=address)
+    return Worker(opts, run_id).run()
 
 
 def _run_many(opts: WorkerOptions) -> int:
