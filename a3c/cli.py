@@ -173,7 +173,8 @@ def _play_parser(sub: Any) -> None:
                        description="Play episodes with a checkpoint's policy (any algorithm), "
                                    "print each episode's return, and record them as an MP4.")
     _checkpoint_flags(p, episodes=1, seed=0)
-    p.add_argument("--video", metavar="OUT.mp4", help="record the episodes' frames as an MP4")
+    p.add_argument("--video", metavar="OUT.mp4",
+                   help="record the episodes' frames: an H.264 MP4, or a GIF for a .gif path")
     p.add_argument("--fps", type=float, default=30.0, help="frames per second of the video")
     p.add_argument("--render", choices=["human"], default=None,
                    help="show the env in a window (needs a display)")
@@ -185,13 +186,18 @@ def _play_parser(sub: Any) -> None:
 
 def _plot_parser(sub: Any) -> None:
     p = sub.add_parser("plot", help="plot learning curves of run folders",
-                       description="Learning curves from metrics.csv: the training return "
-                                   "smoothed, with a band, one line per run.")
+                       description="Learning curves from episodes.csv: each training "
+                                   "episode's return, smoothed over episodes, with a band, one "
+                                   "line per run; the target and the point where the run was "
+                                   "solved are marked.")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders")
-    p.add_argument("-o", "--output", default="curves.png", help="PNG to write")
+    p.add_argument("-o", "--output", default="curves.png",
+                   help="PNG to write (default: curves.png)")
     p.add_argument("--x", choices=["env_steps", "wall_s"], default="env_steps",
                    help="x axis (default: env_steps)")
-    p.add_argument("--window", type=int, default=10, help="smoothing window in log rows")
+    p.add_argument("--window", type=int, default=None,
+                   help="episodes in the moving mean (default: each run's --target-window, "
+                        "the stop rule's)")
     p.add_argument("--title", default=None, help="figure title")
     p.set_defaults(func=cmd_plot)
 
@@ -316,8 +322,8 @@ def cmd_play(ns: argparse.Namespace) -> int:
 def cmd_plot(ns: argparse.Namespace) -> int:
     from a3c.plot import plot_runs
 
-    labels = plot_runs(ns.runs, ns.output, x=ns.x, window=ns.window, title=ns.title)
-    print(f"{ns.output}: {len(labels)} runs ({', '.join(labels)})")
+    curves = plot_runs(ns.runs, ns.output, x=ns.x, window=ns.window, title=ns.title)
+    print(f"{ns.output}: {len(curves)} runs ({', '.join(c.label for c in curves)})")
     return 0
 
 

@@ -53,18 +53,30 @@ COLUMNS = (
 )
 
 
+EPISODE_COLUMNS = ("wall_s", "env_steps", "return", "length", "worker")
+
+
+def _append_csv(path: Path, header: tuple[str, ...]) -> tuple[Any, Any]:
+    new = not path.exists()
+    f = open(path, "a", newline="")
+    writer = csv.writer(f)
+    if new:
+        writer.writerow(header)
+        f.flush()
+    return f, writer
+
+
 class MetricsLogger:
-    """Appends rows to metrics.csv and the same scalars to TensorBoard event files."""
+    """Appends rows to metrics.csv, one row per finished episode to episodes.csv, and the
+    same scalars to TensorBoard event files."""
 
     def __init__(self, folder: Path, *, tensorboard: bool = True):
         self.folder = Path(folder)
-        path = self.folder / "metrics.csv"
-        new = not path.exists()
-        self._file = open(path, "a", newline="")
-        self._csv = csv.writer(self._file)
-        if new:
-            self._csv.writerow(["wall_s", "env_steps", "updates", *COLUMNS])
-            self._file.flush()
+        self._file, self._csv = _append_csv(self.folder / "metrics.csv",
+                                            ("wall_s", "env_steps", "updates", *COLUMNS))
+        self._episodes_file, self._episodes = _append_csv(self.folder / "episodes.csv",
+                                                          EPISODE_COLUMNS)
+        self._last_flush = 0.0
         self._tb: Any = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
@@ -86,9 +98,15 @@ class MetricsLogger:
                 self._tb.add_scalar(tag, v, env_steps, walltime=None)
         self._csv.writerow([f"{wall_s:.3f}", env_steps, updates, *cells])
         self._file.flush()
+        self._episodes_file.flush()
 
-    def episode(self, ret: float, length: int, env_steps: int) -> None:
-        """One finished episode (TensorBoard only; the CSV has interval means)."""
+    def episode(self, wall_s: float, env_steps: int, ret: float, length: int,
+                worker: str) -> None:
+        """One finished training episode: a row of episodes.csv and TensorBoard scalars."""
+        self._episodes.writerow([f"{wall_s:.3f}", env_steps, f"{ret:.6g}", length, worker])
+        if wall_s - self._last_flush >= 1.0:
+            self._episodes_file.flush()
+            self._last_flush = wall_s
         if self._tb is not None:
             self._tb.add_scalar("charts/episode_return", ret, env_steps)
             self._tb.add_scalar("charts/episode_length", length, env_steps)
@@ -97,3 +115,4 @@ class MetricsLogger:
         if self._tb is not None:
             self._tb.close()
         self._file.close()
+        self._episodes_file.close()

@@ -24,16 +24,18 @@ class Episode:
 
 
 class VideoWriter:
-    """RGB frames into an MP4 (opencv's VideoWriter, mp4v codec)."""
+    """RGB frames into an H.264 MP4 (PyAV's libx264, yuv420p: what browsers, VS Code and
+    Jupyter play) or, for a path ending in .gif, an animated GIF (Pillow)."""
 
     def __init__(self, path: str, fps: float):
         self.path, self.fps = path, fps
-        self.writer: Any = None
+        self.gif = path.lower().endswith(".gif")
+        self.container: Any = None
+        self.stream: Any = None
+        self.frames: list[Any] = []  # GIF frames, written at close
         self.size: tuple[int, int] | None = None
 
     def add(self, frame: np.ndarray) -> None:
-        import cv2
-
         frame = np.asarray(frame)
         if frame.dtype != np.uint8:  # float images in [0, 1] (MinAtar) or [0, 255]
             scale = 255.0 if frame.size and float(frame.max()) <= 1.0 else 1.0
@@ -43,21 +45,53 @@ class VideoWriter:
             frame = frame.repeat(k, axis=0).repeat(k, axis=1)
         if frame.ndim == 2:
             frame = np.repeat(frame[..., None], 3, axis=-1)
-        h, w = frame.shape[:2]
-        if self.writer is None:
+        frame = np.ascontiguousarray(frame[..., :3])
+        if self.size is None:
+            h, w = frame.shape[:2]
+            self.size = (w - w % 2, h - h % 2)  # yuv420p wants even sides
             Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-            fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]
-            self.writer = cv2.VideoWriter(self.path, fourcc, self.fps, (w, h))
-            if not self.writer.isOpened():
-                raise UserError(f"--video {self.path}: opencv cannot write MP4 files here")
-            self.size = (w, h)
-        if (w, h) != self.size:
-            frame = cv2.resize(frame, self.size)
-        self.writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+            if not self.gif:
+                self._open()
+        w, h = self.size
+        if frame.shape[:2] != (h, w):
+            import cv2
+
+            frame = cv2.resize(frame, (w, h)) if abs(frame.shape[1] - w) > 1 or \
+                abs(frame.shape[0] - h) > 1 else frame[:h, :w]
+        if self.gif:
+            from PIL import Image
+
+            self.frames.append(Image.fromarray(frame))
+            return
+        import av
+
+        video = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")
+        for packet in self.stream.encode(video):
+            self.container.mux(packet)
+
+    def _open(self) -> None:
+        import av
+
+        assert self.size is not None
+        try:
+            self.container = av.open(self.path, mode="w")
+        except (OSError, ValueError) as e:
+            raise UserError(f"--video {self.path}: cannot write it: {e}") from None
+        self.stream = self.container.add_stream("libx264", rate=round(self.fps))
+        self.stream.width, self.stream.height = self.size
+        self.stream.pix_fmt = "yuv420p"
 
     def close(self) -> None:
-        if self.writer is not None:
-            self.writer.release()
+        if self.container is not None:
+            for packet in self.stream.encode():  # flush the encoder
+                self.container.mux(packet)
+            self.container.close()
+            self.container = None
+        if self.gif and self.frames:
+            first, *rest = self.frames
+            first.save(self.path, save_all=True, append_images=rest, loop=0,
+                       duration=max(20, round(1000 / self.fps)))
+            self.frames = []
 
 
 def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
@@ -89,6 +123,8 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
         kwargs["render_mode"] = "human"
     elif video:
         kwargs["render_mode"] = "rgb_array"
+    if render != "human":  # frames drawn off-screen: no display, no SDL complaint about one
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     try:
         e = make_env(spec, training=False, **kwargs)
     except UserError:

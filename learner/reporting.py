@@ -66,11 +66,12 @@ class Reporter:
         self.rates = (0.0, 0.0)  # env steps and updates per second in the last interval
         self.state = "training"
 
-    def episode(self, ret: float, length: int) -> None:
+    def episode(self, ret: float, length: int, worker: str) -> None:
         self.interval.returns.append(ret)
         self.interval.lengths.append(length)
         if self.metrics is not None:
-            self.metrics.episode(ret, length, self.run.counters.env_steps)
+            self.metrics.episode(self.run.wall_s(), self.run.counters.env_steps, ret, length,
+                                 worker)
 
     def outcome(self, outcome: Outcome) -> None:
         self.interval.staleness.extend(outcome.staleness)

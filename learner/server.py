@@ -222,7 +222,7 @@ class LearnerServer:
         for ret, length in stats.episodes:
             self.counters.episodes += 1
             self.stop.add_return(ret)
-            self.reporter.episode(ret, length)
+            self.reporter.episode(ret, length, entry.name)
 
     def flush_replies(self) -> None:
         """Answer every released worker: the newest parameters if its copy is older, else an

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import importlib.util
+import json
 import re
 from pathlib import Path
 
@@ -58,6 +59,32 @@ def test_play_records_cartpole_as_mp4(tmp_path):
     # one frame after each reset, one after each step
     assert frames == sum(ep.length + 1 for ep in episodes)
     assert (w, h) == (600, 400)
+    import av
+
+    with av.open(video) as container:  # H.264, which browsers and notebooks play
+        assert container.streams.video[0].codec_context.name == "h264"
+
+
+def test_play_records_a_gif(tmp_path):
+    from PIL import Image
+
+    run = make_checkpoint(tmp_path, env="CartPole-v1")
+    gif = tmp_path / "out.gif"
+    (ep,) = play(str(run), video=str(gif), seed=3, fps=25)
+    with Image.open(gif) as im:
+        assert im.format == "GIF" and im.size == (600, 400)
+        total = 0
+        for i in range(im.n_frames):  # identical neighbours are merged, their time kept
+            im.seek(i)
+            total += im.info["duration"]
+    assert total == (ep.length + 1) * 40
+
+
+def test_recording_prints_no_display_complaint(tmp_path):
+    run = make_checkpoint(tmp_path, env="CartPole-v1")
+    proc = cli("play", "--checkpoint", str(run), "--video", str(tmp_path / "v.mp4"),
+               env={"XDG_RUNTIME_DIR": ""}, timeout=60)
+    assert proc.returncode == 0 and "XDG_RUNTIME_DIR" not in proc.stderr + proc.stdout
 
 
 def test_play_records_a_pixel_env(tmp_path):
@@ -118,17 +145,42 @@ def test_plot_two_runs_one_line_each(tmp_path):
     a = write_metrics(tmp_path / "run-a", list(np.linspace(10, 200, 40) + rng.normal(0, 5, 40)))
     b = write_metrics(tmp_path / "run-b", list(np.linspace(10, 400, 30)))
     out = tmp_path / "curves.png"
-    labels = plot_runs([str(a), str(b)], str(out), x="wall_s")
-    assert labels == ["run-a", "run-b"]
+    curves = plot_runs([str(a), str(b)], str(out), x="wall_s", window=10)
+    assert [c.label for c in curves] == ["run-a", "run-b"]
+    assert not curves[0].per_episode  # a run from before episodes.csv: its metrics rows
     img = cv2.imread(str(out))
     assert img is not None and img.shape[:2] == (600, 1000)
     proc = cli("plot", str(a), str(b), "-o", str(tmp_path / "c2.png"), timeout=60)
     assert proc.returncode == 0 and "2 runs (run-a, run-b)" in proc.stdout
 
 
+def test_plot_of_a_solved_run_reaches_its_target_and_marks_it(tmp_path):
+    """The quick start's run solved at 480 while its plot, a 10-row mean of 6 metrics rows,
+    ended near 190: the curve is now the stop rule's own mean over episodes."""
+    run = tmp_path / "run"
+    run.mkdir()
+    rng = np.random.default_rng(1)
+    returns = np.concatenate([np.linspace(10, 300, 200) + rng.normal(0, 30, 200),
+                              np.full(20, 480.0)])
+    with (run / "episodes.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["wall_s", "env_steps", "return", "length", "worker"])
+        for i, r in enumerate(returns):
+            w.writerow([i * 0.01, 100 * i, r, int(r), "h-1-0"])
+    (run / "metrics.csv").write_text("wall_s,env_steps,updates,charts/episodic_return\n"
+                                     "1.0,100,1,50\n2.2,22000,9,190\n")
+    (run / "summary.json").write_text(json.dumps({"solved": True, "target_return": 475.0,
+                                                  "target_window": 20}))
+    (curve,) = plot_runs([str(run)], str(tmp_path / "c.png"))
+    assert curve.per_episode and curve.window == 20
+    assert curve.mean[-1] >= curve.target == 475.0 and curve.solved_at == 100 * 219
+    img = cv2.imread(str(tmp_path / "c.png"))
+    assert img is not None
+
+
 def test_plot_of_a_folder_that_is_not_a_run_is_a_clear_error(tmp_path):
     proc = cli("plot", str(tmp_path), "-o", str(tmp_path / "c.png"), timeout=60)
-    assert proc.returncode != 0 and "no metrics.csv" in proc.stderr
+    assert proc.returncode != 0 and "no episodes.csv or metrics.csv" in proc.stderr
     assert "Traceback" not in proc.stderr
 
 
@@ -138,3 +190,13 @@ def test_envs_lists_every_family_and_whether_it_is_installed():
     for name in ("gym", "atari", "minatar", "doom", "mario", "retro", "trading", "custom"):
         assert any(line.startswith(name) for line in proc.stdout.splitlines()), name
     assert "--env PongNoFrameskip-v4" in proc.stdout
+
+
+def test_a_picture_of_an_env_that_draws_none_is_a_clear_error(tmp_path):
+    """`a3c play --picture` on CartPole printed `picture: p.png`, exited 0 and wrote nothing."""
+    run = make_checkpoint(tmp_path, env="CartPole-v1")
+    png = tmp_path / "p.png"
+    proc = cli("play", "--checkpoint", str(run), "--picture", str(png), timeout=60)
+    assert proc.returncode == 2 and "draws no picture of its episodes" in proc.stderr
+    assert "picture:" not in proc.stdout and not png.exists()
+    assert "Traceback" not in proc.stderr
