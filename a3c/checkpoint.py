@@ -51,13 +51,33 @@ def _entries(folder: Path) -> list[dict[str, Any]]:
             and isinstance(e.get("sha256"), str)]
 
 
+ZIP_MAGIC = b"PK\x03\x04"  # torch.save writes a zip archive
+
+
+class Unusable(Exception):
+    """A file that is no checkpoint to load; the message says what it is, in a few words."""
+
+
 def _load_file(path: Path, sha256: str | None) -> dict[str, Any]:
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise Unusable(f"unreadable ({e.strerror})") from None
     if sha256 is not None and hashlib.sha256(data).hexdigest() != sha256:
-        raise ValueError("checksum mismatch (truncated or corrupt)")
-    obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+        raise Unusable(f"damaged: {len(data):,} bytes that do not match the checksum its "
+                       "index holds (truncated or changed after it was written)")
+    if not data.startswith(ZIP_MAGIC):
+        raise Unusable("not a checkpoint (not a file torch.save wrote)")
+    try:
+        obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types on damaged archives
+        if "Weights only load failed" in str(e):
+            raise Unusable("not a checkpoint of this project: it holds Python objects beside "
+                           "tensors, which are not loaded (they could run code)") from None
+        raise Unusable(f"damaged or truncated ({len(data):,} bytes)") from None
     if not isinstance(obj, dict) or "model" not in obj or "config" not in obj:
-        raise ValueError("not a checkpoint of this project")
+        raise Unusable("not a checkpoint of this project (a torch file without a model and "
+                       "its config)")
     return obj
 
 
@@ -78,6 +98,8 @@ def load_checkpoint(path: str | Path, log: Any = None) -> Loaded:
     """
     say = log or (lambda text: print(text, file=sys.stderr))
     p = Path(path)
+    if p.name == INDEX and p.is_file():  # the index names its folder
+        p = p.parent
     if p.is_dir() and (p / "checkpoints").is_dir():
         p = p / "checkpoints"
     if p.is_dir():
@@ -89,17 +111,31 @@ def load_checkpoint(path: str | Path, log: Any = None) -> Loaded:
             f = p / e["file"]
             try:
                 return Loaded(_load_file(f, e["sha256"]), f, damaged)
-            except Exception as err:  # torch.load raises many types on damaged files
+            except Unusable as err:
                 say(f"checkpoint {f} is unusable ({err}); trying the previous one")
                 damaged.append(f)
         raise UserError(f"no usable checkpoint in {p}")
     if not p.is_file():
         raise UserError(f"checkpoint {p} does not exist")
-    known = {e["file"]: e["sha256"] for e in _entries(p.parent)}
+    entries = _entries(p.parent)
+    known = {e["file"]: e["sha256"] for e in entries}
     try:
         return Loaded(_load_file(p, known.get(p.name)), p, [])
-    except Exception as err:
-        raise UserError(f"checkpoint {p} cannot be loaded: {err}") from None
+    except Unusable as err:
+        good = _newest_good(p.parent, entries, skip=p.name)
+        hint = f"; the newest good checkpoint beside it is {good}" if good else ""
+        raise UserError(f"checkpoint {p} cannot be loaded: {err}{hint}") from None
+
+
+def _newest_good(folder: Path, entries: list[dict[str, Any]], skip: str) -> Path | None:
+    for e in reversed(entries):
+        if e["file"] != skip:
+            try:
+                _load_file(folder / e["file"], e["sha256"])
+                return folder / e["file"]
+            except Unusable:
+                continue
+    return None
 
 
 def set_aside(damaged: list[Path]) -> None:

@@ -74,6 +74,14 @@ def load_model(path: str, env: str | None = None) -> tuple[Model, Any, str]:
     cfg = from_dict(ckpt["config"])
     spec = env or cfg.env
     info = env_info(spec, cfg.env_kwargs)
+    if spec != cfg.env:  # another env: it must have the spaces the model was built for
+        own = env_info(cfg.env, cfg.env_kwargs)
+        if (str(own.observation_space), str(own.action_space)) != (
+                str(info.observation_space), str(info.action_space)):
+            raise UserError(f"checkpoint {file} was trained on {cfg.env}, whose spaces differ "
+                            f"from {spec}'s: observations {_space(own.observation_space)} vs "
+                            f"{_space(info.observation_space)}, actions "
+                            f"{_space(own.action_space)} vs {_space(info.action_space)}")
     model = build_model(cfg, info.observation_space, info.action_space)
     try:
         model.load_state_dict(ckpt["model"])
@@ -81,6 +89,14 @@ def load_model(path: str, env: str | None = None) -> tuple[Model, Any, str]:
         raise UserError(f"checkpoint {file} does not fit a model for {spec}: {e}") from None
     model.eval()
     return model, cfg, str(file)
+
+
+def _space(space: Any) -> str:
+    """A space in a few characters: Box(4,) float32, Discrete(2)."""
+    shape, dtype = getattr(space, "shape", None), getattr(space, "dtype", None)
+    if type(space).__name__ == "Box" and shape is not None:
+        return f"Box{tuple(shape)} {dtype}"
+    return str(space)
 
 
 def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None = None,

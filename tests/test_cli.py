@@ -253,10 +253,37 @@ def test_corrupt_latest_checkpoint_falls_back_to_the_previous(short_run, tmp_pat
     assert "is unusable" in proc.stderr and index[-2]["file"] in json.loads(proc.stdout)[
         "checkpoint"]
     proc = cli("eval", "--checkpoint", str(latest))
-    assert proc.returncode == 2 and "cannot be loaded" in proc.stderr
-    no_traceback(proc)
+    previous = copy / "checkpoints" / index[-2]["file"]
+    assert proc.returncode == 2 and proc.stderr.strip().splitlines() == [
+        f"error: checkpoint {latest} cannot be loaded: damaged: 100 bytes that do not match the "
+        "checksum its index holds (truncated or changed after it was written); the newest good "
+        f"checkpoint beside it is {previous}"]
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a checkpoint")
     proc = cli("eval", "--checkpoint", str(garbage))
-    assert proc.returncode == 2 and "cannot be loaded" in proc.stderr
+    assert proc.returncode == 2 and "not a checkpoint (not a file torch.save wrote)" in \
+        proc.stderr
+    no_traceback(proc)
+    import torch
+
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "other.pt")
+    proc = cli("eval", "--checkpoint", str(tmp_path / "other.pt"))
+    assert proc.returncode == 2 and "not a checkpoint of this project" in proc.stderr
+    torch.save({"x": Path("p")}, tmp_path / "objects.pt")
+    proc = cli("eval", "--checkpoint", str(tmp_path / "objects.pt"))
+    assert proc.returncode == 2 and "holds Python objects beside tensors" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    # the index names its folder
+    proc = cli("eval", "--checkpoint", str(copy / "checkpoints" / "index.json"), "--episodes",
+               "1", "--json", check=True)
+    assert json.loads(proc.stdout)["checkpoint"] == str(previous)
+
+
+def test_eval_on_an_env_with_other_spaces_says_so_in_one_line(short_run):
+    run_dir, _ = short_run
+    proc = cli("eval", "--checkpoint", str(run_dir), "--env", "MountainCar-v0")
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "was trained on CartPole-v1, whose spaces differ from MountainCar-v0's: " \
+           "observations Box(4,) float32 vs Box(2,) float32, actions Discrete(2) vs " \
+           "Discrete(3)" in proc.stderr
     no_traceback(proc)
