@@ -15,7 +15,7 @@ import importlib
 import json
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from a3c.algorithms import ALGORITHMS
 from a3c.config import GROUPS, LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions
@@ -25,6 +25,28 @@ from a3c.resolve import Resolved, describe, file_settings, resolve
 from a3c.settings import Setting, load_yaml, options, settings_of
 
 RUN_CLASSES = (TrainConfig, LearnerOptions, LaunchOptions)
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with whole flag names only (``--worker 2`` is not ``--workers 2``) and a usage
+    error in one line that points to --help, not the 40-line usage."""
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"error: {message}; see {self.prog} --help\n")
+
+
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as installed
+
+    try:
+        return installed("a3c-zmq")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 def _shown(value: Any) -> str:
@@ -43,10 +65,12 @@ def add_settings(parser: argparse.ArgumentParser, title: str, settings: Sequence
     group = parser.add_argument_group(title)
     for s in settings:
         default = s.default
-        shown = f"default: {_shown(default)}"
+        parts = [] if "(default" in s.help else [f"default: {_shown(default) or 'none'}"]
         if preset and s.name in preset:
-            shown += f"; {preset_label}: {_shown(preset[s.name])}"
-        text = argparse.SUPPRESS if hidden else f"{s.help} ({shown})"
+            parts.append(f"{preset_label}: {_shown(preset[s.name])}")
+        text = s.help + (f" ({'; '.join(parts)})" if parts else "")
+        if hidden:
+            text = argparse.SUPPRESS
         if isinstance(default, bool):
             group.add_argument(s.flag, dest=s.name, action=argparse.BooleanOptionalAction,
                                default=argparse.SUPPRESS, help=text)
@@ -58,7 +82,7 @@ def add_settings(parser: argparse.ArgumentParser, title: str, settings: Sequence
 
 def scan(argv: Sequence[str]) -> tuple[str, str, bool]:
     """The --algo, --env and --preset that ``argv`` (or its --config file) asks for."""
-    p = argparse.ArgumentParser(add_help=False)
+    p = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     p.add_argument("--algo", default=None)
     p.add_argument("--env", default=None)
     p.add_argument("--config", default=None)
@@ -90,7 +114,9 @@ def add_train_settings(parser: argparse.ArgumentParser, argv: Sequence[str]) -> 
                      hidden=not record.reads(g.attr), preset=preset, preset_label=label)
     others = ", ".join(a for a in ALGORITHMS if a != record.name)
     parser.epilog = (f"Listed: the settings --algo {record.name} reads. For those of the other "
-                     f"algorithms ({others}) add --algo NAME before --help.")
+                     f"algorithms ({others}) add --algo NAME before --help. `a3c config --env "
+                     f"ENV --algo ALGO [flags]` prints every value a run would use and where "
+                     f"it comes from.")
 
 
 def _run_flags(parser: argparse.ArgumentParser, argv: Sequence[str], launch: bool) -> None:
@@ -229,8 +255,9 @@ LAUNCH_DESCRIPTION = ("Start one learner and --workers worker processes on this 
 
 def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     """The ``a3c`` parser; ``argv`` decides which setting groups --help lists."""
-    parser = argparse.ArgumentParser(prog="a3c", description="Distributed asynchronous "
-                                     "actor-learner training over ZeroMQ.")
+    parser = Parser(prog="a3c", description="Distributed asynchronous actor-learner training "
+                                            "over ZeroMQ.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     _learner_parser(sub, argv)
     _worker_parser(sub)
@@ -249,7 +276,8 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
 
 def launch_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     """The ``launch`` parser (the same flags as ``a3c launch``)."""
-    parser = argparse.ArgumentParser(prog="launch", description=LAUNCH_DESCRIPTION)
+    parser = Parser(prog="launch", description=LAUNCH_DESCRIPTION)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     _run_flags(parser, argv, launch=True)
     parser.set_defaults(func=cmd_launch)
     return parser

@@ -35,9 +35,11 @@ def opt(default: Any, help: str, **meta: Any) -> Any:
 class StopConfig:
     """When the run ends, and how it is judged then."""
 
-    total_steps: int = opt(5_000_000, "stop after this many env steps", minimum=1)
-    time_limit: float = opt(0.0, "stop after this many seconds of training (0: no limit)",
-                            minimum=0.0)
+    total_steps: int = opt(5_000_000, "stop after this many env steps (of the whole run, a "
+                           "resumed one's earlier sessions included)", minimum=1)
+    time_limit: float = opt(0.0, "stop after this many seconds of training (0: no limit); like "
+                            "--total-steps it counts the whole run, a resumed run's earlier "
+                            "sessions included", minimum=0.0)
     target_return: Any = opt("auto", "stop when the mean training return reaches this: a number, "
                              "'auto' (the env's reward_threshold) or 'none'")
     target_window: int = opt(20, "episodes in the running mean compared to --target-return",
@@ -175,8 +177,9 @@ class ExplorationConfig:
     eps_end: float = opt(0.05, "final exploration epsilon", minimum=0.0, maximum=1.0)
     eps_fraction: float = opt(0.1, "fraction of --total-steps over which epsilon decays",
                               exclusive_minimum=0.0, maximum=1.0)
-    apex_eps: bool = opt(False, "per-worker constant epsilons 0.4^(1 + 7 i / 7) over slots i "
-                         "mod 8, as in Ape-X, instead of the decaying schedule")
+    apex_eps: bool = opt(False, "a constant epsilon per worker, as Ape-X's 0.4^(1 + 7 i / (N - "
+                         "1)) with N = 8: 0.4^(1 + i) for slot i mod 8, instead of the "
+                         "decaying schedule")
     param_interval: int = opt(10, "learner steps (qlearn: updates) between parameter versions "
                               "sent to workers", minimum=1)
 

@@ -109,6 +109,7 @@ def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None 
 
     model, cfg, file = load_model(path, env)
     spec = env or cfg.env
+    greedy = greedy or model.greedy_only  # dqn and qlearn act on their best action
     returns = evaluate(model, spec, episodes, seed=seed, env_kwargs=cfg.env_kwargs,
                        greedy=greedy)
     table = None
@@ -130,13 +131,17 @@ def table_report(table: np.ndarray, spec: str, env_kwargs: dict[str, Any] | None
     """A Q table as text, and for grid maps (FrozenLake) the greedy policy as arrows."""
     from envs import make_env
 
-    lines = ["Q table (rows: states, columns: actions)"]
-    for s, row in enumerate(table):
-        lines.append(f"{s:4d}  " + "  ".join(f"{q:8.4f}" for q in row))
     env = make_env(spec, **(env_kwargs or {}))
     desc = getattr(env.unwrapped, "desc", None)
     env.close()
-    if desc is not None and table.shape[1] == 4:
+    grid = desc is not None and table.shape[1] == 4
+    # the actions' names: FrozenLake's arrows, else their numbers
+    names = list(ARROWS) if grid else [str(a) for a in range(table.shape[1])]
+    lines = ["Q table (rows: states, columns: actions)",
+             "state " + "  ".join(f"{n:>8}" for n in names)]
+    for s, row in enumerate(table):
+        lines.append(f"{s:5d} " + "  ".join(f"{q:8.4f}" for q in row))
+    if grid and desc is not None:
         lines.append("greedy policy (H hole, G goal)")
         cols = desc.shape[1]
         for r, row in enumerate(desc):

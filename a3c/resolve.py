@@ -22,6 +22,8 @@ from a3c.errors import UserError
 from a3c.presets import preset_for
 from a3c.settings import (
     SETTINGS,
+    check_value,
+    coerce,
     flag,
     flat_values,
     flatten,
@@ -95,6 +97,7 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
         env = str(given.get("env", TrainConfig.env))
         algo = str(given.get("algo", TrainConfig.algo))
         layers.append(preset_for(env, algo)[::-1])
+    _check_file_values(file, file_label)
     layers += [(f"--config {file_label}", file), (FLAG, flags)]
     values: dict[str, Any] = {}
     sources: dict[str, str] = {}
@@ -114,6 +117,18 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
                    for cls in (TrainConfig, LearnerOptions, LaunchOptions)
                    for name in settings_of(cls)}
     return out
+
+
+def _check_file_values(file: Mapping[str, Any], label: str) -> None:
+    """A bad value in a --config file is named with the file it is in."""
+    for cls in (TrainConfig, LearnerOptions, LaunchOptions):
+        table = settings_of(cls)
+        for name, raw in file.items():
+            if name in table:
+                try:
+                    check_value(table[name], coerce(table[name], raw))
+                except UserError as e:
+                    raise UserError(f"config file {label}: {e}") from None
 
 
 def _check_groups(algo: str, given: Mapping[str, Any], sources: Mapping[str, str]) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import socket
 from pathlib import Path
 
@@ -156,6 +157,47 @@ def test_config_file_errors(tmp_path):
     proc = cli("launch", "--config", str(tmp_path / "missing.yaml"))
     assert proc.returncode == 2 and "does not exist" in proc.stderr
     no_traceback(proc)
+    typed = tmp_path / "typed.yaml"
+    typed.write_text("lr: fast\n")
+    proc = cli("launch", "--config", str(typed))
+    assert proc.returncode == 2 and proc.stderr.strip() == \
+        f"error: config file {typed}: --lr expects float, got 'fast'"
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["launch", "--wrokers", "2"], "error: unrecognized arguments: --wrokers 2; see launch --help"),
+    # no abbreviations: --worker is not --workers
+    (["launch", "--worker", "2"], "error: unrecognized arguments: --worker 2; see launch --help"),
+    (["a3c", "lerner"], "error: argument command: invalid choice: 'lerner'"),
+])
+def test_a_typo_is_one_line_that_points_to_help(argv, message):
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "a3c.cli", *argv[1:]] if argv[0] == "a3c" else \
+        [sys.executable, "-c", "import sys; from a3c.cli import launch_main; "
+                               "sys.exit(launch_main())", *argv[1:]]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert proc.stderr.startswith(message), proc.stderr
+
+
+def test_version_and_help_say_each_default_once(capsys):
+    from a3c.cli import version
+
+    with pytest.raises(SystemExit):
+        launch_main(["--version"])
+    assert capsys.readouterr().out.strip() == f"launch {version()}"
+    raw = launch_help(capsys, "--algo", "dqn")
+    options = re.split(r"\n  (?=-)", raw)[1:]  # one chunk per option and its help
+    assert len(options) > 40
+    for option in options:
+        assert option.count("(default:") <= 1, option
+    text = " ".join(raw.split())
+    (preset,) = [o for o in options if o.startswith("--preset")]
+    assert "(default: on; see a3c/presets.py)" in " ".join(preset.split())
+    assert "0.4^(1 + i) for slot i mod 8" in text
+    assert "a3c config --env ENV --algo ALGO" in text
 
 
 def test_unknown_env_is_reported(tmp_path):
@@ -287,3 +329,21 @@ def test_eval_on_an_env_with_other_spaces_says_so_in_one_line(short_run):
            "observations Box(4,) float32 vs Box(2,) float32, actions Discrete(2) vs " \
            "Discrete(3)" in proc.stderr
     no_traceback(proc)
+
+
+def test_time_limit_on_resume_counts_the_whole_run(short_run, tmp_path):
+    """--time-limit, like --total-steps, is the whole run's: a resume given less time than the
+    run has already trained stops at once (documented in --help)."""
+    import shutil
+
+    run_dir, _ = short_run
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    before = json.loads((copy / "summary.json").read_text())
+    proc = cli("learner", "--resume", str(copy), "--bind", f"tcp://127.0.0.1:{free_port()}",
+               "--time-limit", str(before["wall_s"] / 2), "--total-steps", "100000000",
+               "--eval-episodes", "0", check=True)
+    after = json.loads((copy / "summary.json").read_text())
+    assert after["stop_reason"] == "time_limit" and after["env_steps"] == before["env_steps"]
+    assert after["wall_s"] >= before["wall_s"]
+    assert "resumed from" in proc.stdout

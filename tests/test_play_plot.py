@@ -200,3 +200,15 @@ def test_a_picture_of_an_env_that_draws_none_is_a_clear_error(tmp_path):
     assert proc.returncode == 2 and "draws no picture of its episodes" in proc.stderr
     assert "picture:" not in proc.stdout and not png.exists()
     assert "Traceback" not in proc.stderr
+
+
+def test_eval_reports_how_it_acted_and_names_frozenlakes_actions(tmp_path):
+    from a3c.evaluate import table_report
+
+    run = make_checkpoint(tmp_path, env="CartPole-v1", algo="dqn")
+    proc = cli("eval", "--checkpoint", str(run), "--episodes", "1", "--json", timeout=60)
+    assert proc.returncode == 0 and json.loads(proc.stdout)["greedy"] is True  # dqn: argmax Q
+    text = table_report(np.zeros((16, 4)), "FrozenLake-v1")
+    assert text.splitlines()[1].split() == ["state", "\u2190", "\u2193", "\u2192", "\u2191"]
+    assert table_report(np.zeros((3, 2)), "CartPole-v1").splitlines()[1].split() == [
+        "state", "0", "1"]
