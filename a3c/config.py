@@ -267,6 +267,9 @@ class LearnerOptions:
     max_message_mb: float = opt(64.0, "largest message accepted, in MiB", exclusive_minimum=0.0)
     max_workers: int = opt(1024, "most workers known at once (more hellos are refused)",
                            minimum=1)
+    wandb: str = opt("", "also send the metrics, config and summary to this Weights & Biases "
+                     "project (pip install 'a3c-zmq[wandb]'; WANDB_MODE=offline keeps them in "
+                     "the run folder)")
 
 
 @dataclass

@@ -70,8 +70,9 @@ class MetricsLogger:
     """Appends rows to metrics.csv, one row per finished episode to episodes.csv, and the
     same scalars to TensorBoard event files."""
 
-    def __init__(self, folder: Path, *, tensorboard: bool = True):
+    def __init__(self, folder: Path, *, tensorboard: bool = True, tracker: Any = None):
         self.folder = Path(folder)
+        self.tracker = tracker  # a3c.tracking.WandbTracker, when --wandb
         self._file, self._csv = _append_csv(self.folder / "metrics.csv",
                                             ("wall_s", "env_steps", "updates", *COLUMNS))
         self._episodes_file, self._episodes = _append_csv(self.folder / "episodes.csv",
@@ -90,12 +91,17 @@ class MetricsLogger:
         if unknown:
             raise KeyError(f"unknown metric tags {sorted(unknown)}")
         cells = []
+        tracked: dict[str, float] = {}
         for tag in COLUMNS:
             v = values.get(tag)
             ok = v is not None and math.isfinite(v)
             cells.append(f"{v:.6g}" if ok else "")
             if ok and self._tb is not None:
                 self._tb.add_scalar(tag, v, env_steps, walltime=None)
+            if ok and v is not None:
+                tracked[tag] = v
+        if self.tracker is not None:
+            self.tracker.log(tracked, env_steps)
         self._csv.writerow([f"{wall_s:.3f}", env_steps, updates, *cells])
         self._file.flush()
         self._episodes_file.flush()

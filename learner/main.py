@@ -5,6 +5,7 @@ up here."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import signal
 import statistics
@@ -25,7 +26,8 @@ from a3c.models import build_model, configure_torch, signature_extra
 from a3c.params import model_signature
 from a3c.resolve import Resolved
 from a3c.runs import RunDir, atomic_write, default_run_dir
-from a3c.settings import target_value
+from a3c.settings import nested, target_value
+from a3c.tracking import WandbTracker
 from a3c.transport import bind_router, is_loopback
 from envs import env_info
 from learner.base import Rule
@@ -92,7 +94,9 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
             atomic_write(folder.config, resolved.yaml().encode())
         stop = StopRules(cfg.stop, target, restored.recent if restored else ())
         run = LearnerRun(folder, cfg, rule, signature, stop, restored)
-        return _serve(run, sock, endpoint, max_bytes, opts.max_workers)
+        tracker = WandbTracker(opts.wandb, run_id=run.run_id, name=folder.path.name,
+                               config=nested(cfg), folder=folder.path) if opts.wandb else None
+        return _serve(run, sock, endpoint, max_bytes, opts.max_workers, tracker)
     finally:
         sock.close(0)
         if auth is not None:
@@ -101,11 +105,11 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
 
 
 def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
-           max_workers: int) -> int:
+           max_workers: int, tracker: WandbTracker | None) -> int:
     t0 = time.monotonic()
+    metrics = MetricsLogger(run.folder.path, tracker=tracker)
     server = make_server(run, sock, endpoint, max_bytes=max_bytes, log=log,
-                         max_workers=max_workers, metrics=MetricsLogger(run.folder.path),
-                         status_lines=True)
+                         max_workers=max_workers, metrics=metrics, status_lines=True)
     reporter = server.reporter
     _install_signal_handlers(server)
     reason = server.serve()
@@ -138,6 +142,8 @@ def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
     reporter.state = "done"
     reporter.write_status()
     reporter.close()
+    if tracker is not None:
+        tracker.finish(json.loads(folder.summary.read_text()))
     server.drain_with_stop(0.2)
     log(f"run folder {folder.path}  summary {folder.summary}  "
         f"TensorBoard: tensorboard --logdir {folder.path}")
