@@ -61,10 +61,10 @@ def test_wandb_offline_run_holds_the_metrics_config_and_summary(tmp_path):
         return {i.key or "/".join(i.nested_key): json.loads(i.value_json) for i in updates}
 
     kinds = [r.WhichOneof("record_type") for r in records]
-    history = [items(r.history.item) for r, k in zip(records, kinds) if k == "history"]
-    config = {k: v for r, kind in zip(records, kinds) if kind in ("run", "config")
+    history = [items(r.history.item) for r, k in zip(records, kinds, strict=True) if k == "history"]
+    config = {k: v for r, kind in zip(records, kinds, strict=True) if kind in ("run", "config")
               for k, v in items((r.run.config if kind == "run" else r.config).update).items()}
-    final = {k: v for r, kind in zip(records, kinds) if kind == "summary"
+    final = {k: v for r, kind in zip(records, kinds, strict=True) if kind == "summary"
              for k, v in items(r.summary.update).items()}
     steps = [h["_step"] for h in history if "charts/SPS" in h]
     assert len(steps) >= 2 and steps == sorted(steps)  # one row per metrics row, by env step
