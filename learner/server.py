@@ -234,9 +234,11 @@ class LearnerServer:
         body = {"env_steps": self.counters.env_steps}
         for identity, seq in self.replies.items():
             share = self.evaluator.request(identity, seq, self.run.run_id)
-            if share is not None or self.final:
-                self._send(identity, share or Message(STOP, run_id=self.run.run_id, seq=seq,
-                                                      body={"reason": self.stop.reason}))
+            if share is not None:
+                self._send(identity, share)
+                continue
+            if self.final:
+                self._stop(identity, seq)
                 continue
             entry = self.roster.get(identity)
             tensors = {}
@@ -300,12 +302,21 @@ class LearnerServer:
         self.evaluator.finished()
         return ev
 
-    def stop_workers(self) -> None:
-        """Queue a STOP for every known worker (zmq sends them while the learner finishes)."""
-        reason = self.stop.reason or "stopped"
-        for identity, entry in self.roster.entries():
-            self._send(identity, Message(STOP, run_id=self.run.run_id, body={"reason": reason}))
+    def _stop(self, identity: bytes, seq: int = 0) -> None:
+        """Tell one worker the run is over (once: it exits when told)."""
+        entry = self.roster.get(identity)
+        if entry is not None and entry.state == "stopped":
+            return
+        self._send(identity, Message(STOP, run_id=self.run.run_id, seq=seq,
+                                     body={"reason": self.stop.reason or "stopped"}))
+        if entry is not None:
             entry.state = "stopped"
+
+    def stop_workers(self) -> None:
+        """Queue a STOP for every known worker not told yet (zmq sends them while the learner
+        finishes)."""
+        for identity, _ in self.roster.entries():
+            self._stop(identity)
 
     def drain_with_stop(self, seconds: float) -> None:
         """Answer STOP to whatever arrives for ``seconds`` (a hello or payload in flight)."""
