@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 from a3c.config import ALWAYS, GROUPS
 from a3c.errors import UserError
-from a3c.protocol import GRADIENTS, ROLLOUT, TRANSITIONS
+from a3c.protocol import GRADIENTS, ROLLOUT, TRANSITIONS, Stats
 
 if TYPE_CHECKING:
     from a3c.config import TrainConfig
@@ -38,6 +38,17 @@ def _ppo_async(cfg: TrainConfig) -> bool:
     return cfg.ppo.asynchronous
 
 
+def _rollout_steps(cfg: TrainConfig, stats: Stats) -> int:
+    """A gradient over one rollout: at most envs x t_max env steps."""
+    return cfg.envs_per_worker * cfg.t_max
+
+
+def _episode_steps(cfg: TrainConfig, stats: Stats) -> int:
+    """A gradient over whole episodes: the envs stepped in lockstep until the last of them
+    ended, so at most envs x (their lengths, plus one reset step each)."""
+    return cfg.envs_per_worker * sum(length + 1 for _, length in stats.episodes)
+
+
 @dataclass(frozen=True)
 class Algorithm:
     """One algorithm on the transport."""
@@ -52,6 +63,9 @@ class Algorithm:
     # workers compute the next payload while the learner answers (one version of lag)
     pipelined: Callable[[TrainConfig], bool] = _always
     bootstrap_obs: bool = False  # rollouts also carry the observation after their last step
+    # the most env steps one gradient payload may claim (rollouts and transitions show theirs
+    # in their mask); see learner.trust
+    max_gradient_steps: Callable[[TrainConfig, Stats], int] = _rollout_steps
 
     def reads(self, group: str | None) -> bool:
         """Whether this algorithm reads the settings of ``group`` (None: the top level)."""
@@ -106,7 +120,8 @@ register(Algorithm(
 register(Algorithm(
     "pg", "vanilla policy gradient (REINFORCE) over whole episodes", GRADIENTS,
     rule="learner.a3c:A3CRule", agent="workers.pg:EpisodeAgent",
-    model="a3c.models:actor_critic_model", groups=(*_AC, "pg")))
+    model="a3c.models:actor_critic_model", groups=(*_AC, "pg"),
+    max_gradient_steps=_episode_steps))
 register(Algorithm(
     "dqn", "deep Q-learning: transitions into the learner's replay, Double DQN", TRANSITIONS,
     rule="learner.dqn:DQNRule", agent="workers.agents:TransitionAgent",

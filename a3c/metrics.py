@@ -15,7 +15,7 @@ from a3c.protocol import REASONS
 
 # Rejections are counted by reason: the protocol's reasons, a bug while handling a message
 # ("internal", never expected), and a reply that could not be routed to a departed peer.
-REJECT_COUNTERS = (*REASONS, "internal", "unroutable")
+REJECT_COUNTERS = (*REASONS, "internal", "unroutable", "handshake")
 
 COLUMNS = (
     "charts/episodic_return",  # mean return of the episodes finished in the interval

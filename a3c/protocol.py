@@ -74,7 +74,7 @@ DEFAULT_MAX_BYTES = 256 << 20
 # Rejection reasons: each is a counter on the learner (transport/rejected_<reason>).
 REASONS = ("frames", "too_large", "msgpack", "header", "version", "kind", "dtype", "size",
            "shape", "nonfinite", "run_id", "unknown_worker", "signature", "body", "unexpected",
-           "full")
+           "full", "counts", "identity", "busy")
 
 
 class ProtocolError(Exception):

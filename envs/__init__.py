@@ -37,6 +37,7 @@ step out of the loss).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,6 +65,7 @@ class EnvInfo:
     reward_threshold: float | None
     max_episode_steps: int | None
     frame_stack: int = 1  # frames stacked along the first axis (1: none)
+    reward_range: tuple[float, float] | None = None  # one step's reward, where it is bounded
 
 
 def family(spec: str) -> Family:
@@ -144,13 +146,29 @@ def env_info(spec: str, env_kwargs: dict[str, Any] | None = None) -> EnvInfo:
     """Spaces and thresholds of ``spec`` (builds one env, never steps it)."""
     env = make_env(spec, **(env_kwargs or {}))
     try:
-        s = env.unwrapped.spec
+        s = env.spec or env.unwrapped.spec  # the outer spec has the TimeLimit make applied
         return EnvInfo(env.observation_space, env.action_space,
                        s.reward_threshold if s is not None else None,
                        s.max_episode_steps if s is not None else None,
-                       frame_stack(spec, env_kwargs))
+                       frame_stack(spec, env_kwargs), reward_range(spec, env, env_kwargs))
     finally:
         env.close()
+
+
+def reward_range(spec: str, env: gym.Env, env_kwargs: dict[str, Any] | None = None
+                 ) -> tuple[float, float] | None:
+    """One step's reward bounds: the env's own ``reward_range`` where it declares a finite
+    one, else its family's record for ``spec`` made without kwargs; None where unknown."""
+    own = getattr(env.unwrapped, "reward_range", None)
+    try:
+        lo, hi = (float(x) for x in own)  # type: ignore[union-attr]
+        if math.isfinite(lo) and math.isfinite(hi) and lo <= hi:
+            return lo, hi
+    except (TypeError, ValueError):
+        pass
+    if env_kwargs:
+        return None
+    return family_for(spec).reward_ranges.get(spec)
 
 
 def frame_stack(spec: str, env_kwargs: dict[str, Any] | None = None) -> int:

@@ -50,6 +50,9 @@ class Family:
     trace: Callable[[gym.Env, dict[str, Any], float], dict[str, Any]] | None = None
     picture: Callable[[list[dict[str, Any]], str], None] | None = None
     priority: int = 50  # lower matches first; the catch-all gymnasium family is last
+    # the reward of one step, (low, high), of specs whose reward is known to be bounded (made
+    # without env kwargs, which may change it); the learner bounds reported returns by it
+    reward_ranges: Mapping[str, tuple[float, float]] = field(default_factory=dict)
     hint: str = ""  # added to an unknown-spec error
 
     def installed(self) -> bool:

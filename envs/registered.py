@@ -17,4 +17,9 @@ FAMILY = register_family(Family(
     "gym", "registered gymnasium ids, as they are", ("CartPole-v1", "FrozenLake-v1",
                                                       "LunarLander-v3"),
     lambda spec: True, make, modules=("gymnasium",), register_ids=lambda: None,
-    native_vector=True, priority=100))
+    native_vector=True, priority=100,
+    reward_ranges={"CartPole-v0": (1.0, 1.0), "CartPole-v1": (1.0, 1.0),
+                   "Acrobot-v1": (-1.0, 0.0), "MountainCar-v0": (-1.0, 0.0),
+                   "Pendulum-v1": (-16.2736044, 0.0), "FrozenLake-v1": (0.0, 1.0),
+                   "FrozenLake8x8-v1": (0.0, 1.0), "CliffWalking-v1": (-100.0, -1.0),
+                   "Taxi-v3": (-10.0, 20.0)}))

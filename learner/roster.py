@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Container, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from a3c.protocol import ProtocolError, Stats
+from learner.trust import Backing
 
 
 @dataclass
@@ -27,6 +28,7 @@ class WorkerEntry:
     last_return: float | None = None
     updates: int = 0
     state: str = "joined"
+    backing: Backing = field(default_factory=Backing)  # what its episodes may claim
 
 
 class Roster:

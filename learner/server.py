@@ -43,6 +43,7 @@ from learner.evaluation import Evaluation, Evaluator
 from learner.reporting import Reporter
 from learner.roster import Roster, WorkerEntry
 from learner.run import LearnerRun
+from learner.trust import Trust
 
 DRAIN_LIMIT = 256  # messages handled per poll before replies are flushed
 PERIODIC_S = 0.25
@@ -53,7 +54,7 @@ class LearnerServer:
     """Serves one run on a bound ROUTER until a stop rule fires (or ``stop.request``)."""
 
     def __init__(self, sock: zmq.Socket, algo: Algorithm, run: LearnerRun, roster: Roster,
-                 reporter: Reporter, evaluator: Evaluator, *, max_bytes: int,
+                 reporter: Reporter, evaluator: Evaluator, trust: Trust, *, max_bytes: int,
                  log: Callable[[str], None]):
         self.sock = sock
         self.algo = algo
@@ -64,6 +65,7 @@ class LearnerServer:
         self.roster = roster
         self.reporter = reporter
         self.evaluator = evaluator
+        self.trust = trust
         self.max_bytes = max_bytes
         self.log = log
         self.config_body = nested(run.cfg)  # sent in every welcome
@@ -132,7 +134,9 @@ class LearnerServer:
         elif msg.kind == EVALUATED:
             self.on_evaluated(identity, msg)
         elif msg.kind == STATS:
-            self.record(entry, parse_stats(msg.body))
+            stats = parse_stats(msg.body)
+            self.trust.episodes(stats, None, entry.backing)
+            self.record(entry, stats)
         elif msg.kind == ERROR:
             self.log(f"worker {entry.name} reports: {msg.body.get('detail', msg.body)}")
         else:
@@ -180,6 +184,8 @@ class LearnerServer:
         """Gradients, a rollout or transitions: validated in full, then given to the rule."""
         self.rule.check(msg)
         stats = parse_stats(msg.body)
+        stats.steps = self.trust.steps(msg, stats)
+        self.trust.episodes(stats, stats.steps, entry.backing)
         self.record(entry, stats)
         self.reporter.interval.add_losses(stats.losses)
         entry.state = "training"
@@ -342,5 +348,6 @@ def make_server(run: LearnerRun, sock: zmq.Socket, endpoint: str, *, max_bytes: 
     evaluator = Evaluator(run.cfg, run.rule, log)
     reporter = Reporter(run, roster, evaluator, metrics, endpoint=endpoint, log=log,
                         lines=status_lines)
-    return LearnerServer(sock, algorithm(run.cfg.algo), run, roster, reporter, evaluator,
-                         max_bytes=max_bytes, log=log)
+    algo = algorithm(run.cfg.algo)
+    return LearnerServer(sock, algo, run, roster, reporter, evaluator,
+                         Trust(algo, run.cfg, run.rule.env), max_bytes=max_bytes, log=log)

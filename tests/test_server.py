@@ -168,10 +168,11 @@ def test_episodes_drive_the_stop_rule(server, worker):
     worker.hello()
     server.stop.target = 10.0
     server.stop.cfg.target_window = 3
-    worker.send(Message(P.STATS, run_id="run-1", body={"episodes": [[12.0, 5], [9.0, 5]]}))
+    # CartPole: a return is its length (reward 1 per step)
+    worker.send(Message(P.STATS, run_id="run-1", body={"episodes": [[12.0, 12], [9.0, 9]]}))
     time.sleep(0.3)
     assert server.stop.reason is None  # only 2 of 3 episodes
-    worker.send(Message(P.STATS, run_id="run-1", body={"steps": 10, "episodes": [[11.0, 5]]}))
+    worker.send(Message(P.STATS, run_id="run-1", body={"episodes": [[11.0, 11]]}))
     deadline = time.time() + 5
     while server.stop.reason is None and time.time() < deadline:
         time.sleep(0.05)
