@@ -66,6 +66,9 @@ class RunConfig:
     checkpoint_every_updates: int = opt(0, "also checkpoint every this many updates (0: off)",
                                         minimum=0)
     keep_checkpoints: int = opt(3, "checkpoints kept on disk", minimum=1)
+    checkpoint_retries: int = opt(5, "failed checkpoint writes in a row (a full disk, ...) "
+                                  "after which the run stops; each is retried at the next "
+                                  "interval, the last good checkpoint kept", minimum=1)
     log_every: float = opt(1.0, "seconds between metrics rows", exclusive_minimum=0.0)
     heartbeat_interval: float = opt(1.0, "seconds between worker heartbeats",
                                     exclusive_minimum=0.0)

@@ -266,12 +266,21 @@ class Launcher:
         summary = read_json(self.run.summary) if fresh else None
         if not isinstance(summary, dict) and not self.listened:
             return self._failed_start(code)
+        errors = [line for line in _tail(self.learner.log_path, 40).splitlines()
+                  if line.startswith("error: ")]
         if not isinstance(summary, dict):
             print(f"launch: the learner exited with {code} before finishing the run; "
                   f"its log ({self.learner.log_path}) ends:", file=sys.stderr)
             print(_tail(self.learner.log_path), file=sys.stderr, flush=True)
+            free = shutil.disk_usage(self.run.path).free if self.run.path.exists() else None
+            if free is not None and free < FULL_DISK_BYTES:
+                print(f"launch: the disk of {self.run.path} is full ({free:,} bytes free): "
+                      f"its checkpoints and logs could not be written. Free space, then "
+                      f"launch --resume {self.run.path}", file=sys.stderr, flush=True)
             return code if code else 1
         print(summary_text(summary), flush=True)
+        if code and errors:
+            print(errors[-1], file=sys.stderr, flush=True)
         if self.gave_up:
             return 1
         return code
@@ -290,6 +299,9 @@ class Launcher:
         if self.made_folder and not self.run.holds_run():
             shutil.rmtree(self.run.path, ignore_errors=True)
         return code if code else 1
+
+
+FULL_DISK_BYTES = 1 << 20  # less free than this where the run folder lies: a full disk
 
 
 def summary_text(s: dict[str, Any]) -> str:
@@ -318,8 +330,13 @@ def summary_text(s: dict[str, Any]) -> str:
         lines.append(f"  best evaluation during training: {best['mean']:.2f} over "
                      f"{best['episodes']} episodes at {best['env_steps']:,} env steps "
                      f"({best['checkpoint']})")
+    failures = s.get("write_failures") or {}
+    if failures:
+        lines.append("  writes that failed (disk full?): "
+                     + ", ".join(f"{k} {v}" for k, v in sorted(failures.items())))
+    final = "" if s.get("final_checkpoint_written", True) else " (the final one failed)"
     lines += [f"  run folder:  {s['run_dir']}",
-              f"  checkpoint:  {s['checkpoint']}",
+              f"  checkpoint:  {s['checkpoint']}{final}",
               f"  TensorBoard: tensorboard --logdir {s['tensorboard_logdir']}"]
     return "\n".join(lines)
 

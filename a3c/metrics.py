@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import csv
 import math
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +18,7 @@ from a3c.protocol import REASONS
 # Rejections are counted by reason: the protocol's reasons, a bug while handling a message
 # ("internal", never expected), and a reply that could not be routed to a departed peer.
 REJECT_COUNTERS = (*REASONS, "internal", "unroutable", "handshake")
+TB_RETRY_S = 10.0
 
 COLUMNS = (
     "charts/episodic_return",  # mean return of the episodes finished in the interval
@@ -70,9 +73,15 @@ class MetricsLogger:
     """Appends rows to metrics.csv, one row per finished episode to episodes.csv, and the
     same scalars to TensorBoard event files."""
 
-    def __init__(self, folder: Path, *, tensorboard: bool = True, tracker: Any = None):
+    def __init__(self, folder: Path, *, tensorboard: bool = True, tracker: Any = None,
+                 on_error: Callable[[str, OSError], None] | None = None):
         self.folder = Path(folder)
         self.tracker = tracker  # a3c.tracking.WandbTracker, when --wandb
+        # a failed TensorBoard write (a full disk) is reported here; its writer is dropped and
+        # a new event file opened TB_RETRY_S later
+        self.on_error = on_error
+        self._tb_wanted = tensorboard
+        self._tb_retry_at = 0.0
         self._file, self._csv = _append_csv(self.folder / "metrics.csv",
                                             ("wall_s", "env_steps", "updates", *COLUMNS))
         self._episodes_file, self._episodes = _append_csv(self.folder / "episodes.csv",
@@ -80,9 +89,38 @@ class MetricsLogger:
         self._last_flush = 0.0
         self._tb: Any = None
         if tensorboard:
-            from torch.utils.tensorboard import SummaryWriter
+            self._open_tb()
 
-            self._tb = SummaryWriter(log_dir=str(self.folder), flush_secs=10)
+    def _open_tb(self) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self._tb = SummaryWriter(log_dir=str(self.folder), flush_secs=10)
+
+    def _scalar(self, tag: str, value: float, step: int) -> None:
+        """One TensorBoard scalar; a failed write drops the writer until TB_RETRY_S later."""
+        if self._tb is None:
+            if not self._tb_wanted or time.monotonic() < self._tb_retry_at:
+                return
+            try:
+                self._open_tb()
+            except OSError as e:
+                self._tb_failed(e)
+                return
+        try:
+            self._tb.add_scalar(tag, value, step)
+        except OSError as e:
+            self._tb_failed(e)
+
+    def _tb_failed(self, err: OSError) -> None:
+        writer, self._tb = self._tb, None
+        self._tb_retry_at = time.monotonic() + TB_RETRY_S
+        if writer is not None:
+            try:
+                writer.close()
+            except OSError:
+                pass
+        if self.on_error is not None:
+            self.on_error("tensorboard", err)
 
     def row(self, wall_s: float, env_steps: int, updates: int,
             values: dict[str, float | None]) -> None:
@@ -96,8 +134,6 @@ class MetricsLogger:
             v = values.get(tag)
             ok = v is not None and math.isfinite(v)
             cells.append(f"{v:.6g}" if ok else "")
-            if ok and self._tb is not None:
-                self._tb.add_scalar(tag, v, env_steps, walltime=None)
             if ok and v is not None:
                 tracked[tag] = v
         if self.tracker is not None:
@@ -105,6 +141,8 @@ class MetricsLogger:
         self._csv.writerow([f"{wall_s:.3f}", env_steps, updates, *cells])
         self._file.flush()
         self._episodes_file.flush()
+        for tag, v in tracked.items():
+            self._scalar(tag, v, env_steps)
 
     def episode(self, wall_s: float, env_steps: int, ret: float, length: int,
                 worker: str) -> None:
@@ -113,12 +151,14 @@ class MetricsLogger:
         if wall_s - self._last_flush >= 1.0:
             self._episodes_file.flush()
             self._last_flush = wall_s
-        if self._tb is not None:
-            self._tb.add_scalar("charts/episode_return", ret, env_steps)
-            self._tb.add_scalar("charts/episode_length", length, env_steps)
+        self._scalar("charts/episode_return", ret, env_steps)
+        self._scalar("charts/episode_length", length, env_steps)
 
     def close(self) -> None:
         if self._tb is not None:
-            self._tb.close()
+            try:
+                self._tb.close()
+            except OSError as e:
+                self._tb_failed(e)
         self._file.close()
         self._episodes_file.close()

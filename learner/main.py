@@ -9,6 +9,7 @@ import json
 import math
 import signal
 import statistics
+import threading
 import time
 from pathlib import Path
 from types import FrameType
@@ -49,7 +50,10 @@ def resolve_target(raw: object, threshold: float | None) -> float | None:
 
 
 def log(text: str) -> None:
-    print(f"learner [{time.monotonic() - _T0:7.2f}s]: {text}", flush=True)
+    try:
+        print(f"learner [{time.monotonic() - _T0:7.2f}s]: {text}", flush=True)
+    except OSError:  # the log's disk is full: the line is lost, the run is not
+        pass
 
 
 def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
@@ -93,7 +97,7 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
         else:
             atomic_write(folder.config, resolved.yaml().encode())
         stop = StopRules(cfg.stop, target, restored.recent if restored else ())
-        run = LearnerRun(folder, cfg, rule, signature, stop, restored)
+        run = LearnerRun(folder, cfg, rule, signature, stop, restored, log=log)
         tracker = WandbTracker(opts.wandb, run_id=run.run_id, name=folder.path.name,
                                config=nested(cfg), folder=folder.path) if opts.wandb else None
         return _serve(run, sock, endpoint, max_bytes, opts.max_workers, tracker)
@@ -107,7 +111,8 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
 def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
            max_workers: int, tracker: WandbTracker | None) -> int:
     t0 = time.monotonic()
-    metrics = MetricsLogger(run.folder.path, tracker=tracker)
+    metrics = MetricsLogger(run.folder.path, tracker=tracker, on_error=run.write_failed)
+    threading.excepthook = _thread_failed
     server = make_server(run, sock, endpoint, max_bytes=max_bytes, log=log,
                          max_workers=max_workers, metrics=metrics, status_lines=True)
     reporter = server.reporter
@@ -115,14 +120,17 @@ def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
     reason = server.serve()
     reporter.state = "stopping"
     reporter.write_metrics(time.monotonic())
-    ckpt = run.checkpoint()
+    ckpt = run.checkpoint() if reason != "checkpoint_failed" else None
     c = run.counters
+    newest = ckpt or run.last_good()
     log(f"stopped ({reason}) after {c.env_steps:,} env steps, {c.updates:,} updates, "
-        f"{c.train_wall_s:.1f}s; checkpoint {ckpt}")
-    returns = _final_evaluation(run, server) if reason != "interrupted" else []
+        f"{c.train_wall_s:.1f}s; checkpoint {newest or 'none written'}"
+        + ("" if ckpt else " (the final one could not be written)"))
+    returns = (_final_evaluation(run, server)
+               if reason not in ("interrupted", "checkpoint_failed") else [])
     server.stop_workers()
     cfg, folder = run.cfg, run.folder
-    run.write_summary({
+    summarized = run.write_summary({
         "solved": reason == "target", "stop_reason": reason, "algo": cfg.algo,
         "env": cfg.env, "run_id": run.run_id, "run_dir": str(folder.path),
         "env_steps": c.env_steps, "updates": c.updates, "episodes": c.episodes,
@@ -134,19 +142,26 @@ def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
         "eval_greedy": cfg.stop.eval_greedy or run.rule.model.greedy_only,
         "target_window": cfg.stop.target_window,
         "best_eval": run.best,
-        "checkpoint": str(ckpt), "tensorboard_logdir": str(folder.path),
+        "checkpoint": str(newest) if newest else None,
+        "final_checkpoint_written": ckpt is not None,
+        "tensorboard_logdir": str(folder.path),
         "dropped_stale": c.dropped_stale, "sync_missed": c.sync_missed,
-        "rejected": dict(c.rejected),
+        "rejected": dict(c.rejected), "write_failures": dict(c.write_failures),
         "resumed_from": str(run.restored.checkpoint) if run.restored is not None else None,
     })
     reporter.state = "done"
     reporter.write_status()
     reporter.close()
-    if tracker is not None:
+    if tracker is not None and summarized:
         tracker.finish(json.loads(folder.summary.read_text()))
     server.drain_with_stop(0.2)
-    log(f"run folder {folder.path}  summary {folder.summary}  "
-        f"TensorBoard: tensorboard --logdir {folder.path}")
+    log(f"run folder {folder.path}  summary {folder.summary if summarized else '(not written)'}"
+        f"  TensorBoard: tensorboard --logdir {folder.path}")
+    if reason == "checkpoint_failed":
+        log(f"error: {run.failed_in_a_row} checkpoint writes in a row failed "
+            f"({run.last_error}); the run stopped. Newest good checkpoint: "
+            f"{newest or 'none'}. Free space in {folder.checkpoints} and --resume {folder.path}")
+        return 1
     return 0 if reason != "interrupted" else 130
 
 
@@ -185,6 +200,16 @@ def _final_evaluation(run: LearnerRun, server: LearnerServer) -> list[float]:
     log(f"evaluation over {len(returns)} episodes in {time.monotonic() - t0:.1f}s: "
         f"{_mean(returns):.2f} +/- {_std(returns):.2f}")
     return returns
+
+
+def _thread_failed(args: threading.ExceptHookArgs) -> None:
+    """A helper thread (TensorBoard's event writer) that dies of a failed write says so in one
+    line; its owner counts the failure and carries on (a3c.metrics). Anything else is a bug
+    and shows its traceback."""
+    if isinstance(args.exc_value, OSError):
+        log(f"{args.thread.name if args.thread else 'a thread'} stopped: {args.exc_value}")
+    else:
+        threading.__excepthook__(args)
 
 
 def _install_signal_handlers(server: LearnerServer) -> None:

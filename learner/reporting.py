@@ -70,8 +70,11 @@ class Reporter:
         self.interval.returns.append(ret)
         self.interval.lengths.append(length)
         if self.metrics is not None:
-            self.metrics.episode(self.run.wall_s(), self.run.counters.env_steps, ret, length,
-                                 worker)
+            try:
+                self.metrics.episode(self.run.wall_s(), self.run.counters.env_steps, ret,
+                                     length, worker)
+            except OSError as e:
+                self.run.write_failed("episodes.csv", e)
 
     def outcome(self, outcome: Outcome) -> None:
         self.interval.staleness.extend(outcome.staleness)
@@ -140,7 +143,10 @@ class Reporter:
                 values[f"losses/{k}"] = _mean(v)
         values.update(iv.evaluation)
         if self.metrics is not None:
-            self.metrics.row(self.run.wall_s(), c.env_steps, c.updates, values)
+            try:
+                self.metrics.row(self.run.wall_s(), c.env_steps, c.updates, values)
+            except OSError as e:
+                self.run.write_failed("metrics.csv", e)
         self.last_metrics = now
         self.interval = Interval(now, c.env_steps, c.updates)
 
@@ -163,7 +169,7 @@ class Reporter:
             "target_window": cfg.stop.target_window, "total_steps": cfg.stop.total_steps,
             "time_limit": cfg.stop.time_limit, "staleness": _mean(self.interval.staleness),
             "dropped_stale": c.dropped_stale, "rejected": dict(c.rejected),
-            "stop_reason": run.stop.reason,
+            "write_failures": dict(c.write_failures), "stop_reason": run.stop.reason,
             "workers": self.roster.rows(run.rule.version, now),
         }
 
@@ -173,11 +179,14 @@ class Reporter:
         try:
             write_json(path, self.status(), durable=False)
         except OSError as e:
-            self.log(f"cannot write {path}: {e}")
+            self.run.write_failed("status.json", e)
 
     def close(self) -> None:
         if self.metrics is not None:
-            self.metrics.close()
+            try:
+                self.metrics.close()
+            except OSError as e:
+                self.run.write_failed("metrics.csv", e)
 
 
 def _mean(xs: list[float] | list[int]) -> float | None:

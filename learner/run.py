@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import math
 import statistics
+import sys
 import time
 import uuid
 from collections import Counter
@@ -17,7 +19,7 @@ from typing import Any
 
 import torch
 
-from a3c.checkpoint import load_checkpoint, save_checkpoint, set_aside
+from a3c.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint, set_aside
 from a3c.config import TrainConfig
 from a3c.errors import UserError
 from a3c.runs import RunDir, atomic_write, write_json
@@ -40,11 +42,13 @@ class Counters:
     sync_missed: int = 0
     train_wall_s: float = 0.0
     rejected: Counter[str] = field(default_factory=Counter)  # by reason
+    write_failures: Counter[str] = field(default_factory=Counter)  # by file kind
 
     def state_dict(self) -> dict[str, Any]:
         return {"env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
                 "dropped_stale": self.dropped_stale, "sync_missed": self.sync_missed,
-                "train_wall_s": self.train_wall_s, "rejected": dict(self.rejected)}
+                "train_wall_s": self.train_wall_s, "rejected": dict(self.rejected),
+                "write_failures": dict(self.write_failures)}
 
     @classmethod
     def from_state(cls, state: dict[str, Any]) -> Counters:
@@ -52,7 +56,9 @@ class Counters:
                    episodes=int(state["episodes"]), dropped_stale=int(state["dropped_stale"]),
                    sync_missed=int(state.get("sync_missed", 0)),
                    train_wall_s=float(state["train_wall_s"]),
-                   rejected=Counter({str(k): int(v) for k, v in state["rejected"].items()}))
+                   rejected=Counter({str(k): int(v) for k, v in state["rejected"].items()}),
+                   write_failures=Counter({str(k): int(v) for k, v in
+                                           state.get("write_failures", {}).items()}))
 
 
 @dataclass
@@ -86,8 +92,10 @@ class LearnerRun:
     """One run as the learner holds it: folder, id, counters, training clock, checkpoints."""
 
     def __init__(self, folder: RunDir, cfg: TrainConfig, rule: Rule, signature: str,
-                 stop: StopRules, restored: Restored | None = None):
+                 stop: StopRules, restored: Restored | None = None,
+                 log: Callable[[str], None] | None = None):
         self.folder = folder
+        self.log = log or (lambda text: print(text, file=sys.stderr, flush=True))
         self.cfg = cfg
         self.rule = rule
         self.signature = signature
@@ -100,6 +108,9 @@ class LearnerRun:
         self.last_checkpoint = self.started
         self.last_checkpoint_updates = self.counters.updates
         self.best: dict[str, Any] | None = None  # the best periodic evaluation (best.pt)
+        self.failed_in_a_row = 0  # checkpoint writes failed since the last good one
+        self.last_error: str | None = None  # why the last checkpoint write failed
+        self.last_logged: dict[str, float] = {}  # write-failure lines, per file kind
 
     def begin(self) -> None:
         """Start the training clock (serving begins; setting up is not training)."""
@@ -113,8 +124,11 @@ class LearnerRun:
         """Env steps over the step budget (schedules anneal over it)."""
         return self.counters.env_steps / self.cfg.stop.total_steps
 
-    def checkpoint(self) -> Path:
-        """Write a checkpoint now (model, optimizer, counters, returns window, RNG)."""
+    def checkpoint(self) -> Path | None:
+        """Write a checkpoint now (model, optimizer, counters, returns window, RNG); None if
+        the write failed. A failed write (a full disk, a lost mount) is logged and counted,
+        leaves the previous checkpoint and its index as they were, and is retried at the next
+        interval; --checkpoint-retries failures in a row stop the run ('checkpoint_failed')."""
         self.counters.train_wall_s = self.wall_s()
         self.last_checkpoint = time.monotonic()
         self.last_checkpoint_updates = self.counters.updates
@@ -123,8 +137,39 @@ class LearnerRun:
                    **self.rule.state_dict(), "counters": self.counters.state_dict(),
                    "recent_returns": list(self.stop.recent),
                    "rng": {"torch": torch.get_rng_state()}}
-        return save_checkpoint(self.folder.checkpoints, payload, self.counters.updates,
-                               self.cfg.run.keep_checkpoints)
+        try:
+            path = save_checkpoint(self.folder.checkpoints, payload, self.counters.updates,
+                                   self.cfg.run.keep_checkpoints)
+        except OSError as e:
+            self.failed_in_a_row += 1
+            self.counters.write_failures["checkpoint"] += 1
+            self.last_error = e.strerror or str(e)
+            bound = self.cfg.run.checkpoint_retries
+            good = self.last_good()
+            self.log(f"checkpoint write failed ({self.last_error}): "
+                     f"{good or 'no checkpoint yet'} stays the newest; "
+                     f"{self.failed_in_a_row} of {bound} failures in a row"
+                     + ("" if self.failed_in_a_row >= bound else
+                        f", retrying in {self.cfg.run.checkpoint_every:g}s"))
+            if self.failed_in_a_row >= bound:
+                self.stop.request("checkpoint_failed")
+            return None
+        self.failed_in_a_row = 0
+        return path
+
+    def last_good(self) -> Path | None:
+        """The newest checkpoint the index names (the one a resume would load)."""
+        return latest_checkpoint(self.folder.checkpoints)
+
+    def write_failed(self, what: str, err: OSError) -> None:
+        """A write of the run's other files (metrics, status, best.pt) failed: counted, and
+        logged at most once a minute per kind; training goes on."""
+        self.counters.write_failures[what] += 1
+        now = time.monotonic()
+        if now - self.last_logged.get(what, -math.inf) >= 60.0:
+            self.last_logged[what] = now
+            self.log(f"writing {what} failed ({err.strerror or err}); "
+                     f"{self.counters.write_failures[what]} failures so far, going on")
 
     def checkpoint_if_due(self, now: float) -> None:
         """Checkpoint every --checkpoint-every seconds and --checkpoint-every-updates."""
@@ -145,10 +190,15 @@ class LearnerRun:
         torch.save(payload, buf)
         path = self.folder.checkpoints / BEST
         path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, buf.getvalue())
+        atomic_write(path, buf.getvalue())  # OSError: the caller counts it
         self.best = {"mean": statistics.fmean(returns), "episodes": len(returns),
                      "env_steps": ev.env_steps, "version": ev.version, "checkpoint": str(path)}
         return path
 
-    def write_summary(self, summary: dict[str, Any]) -> None:
-        write_json(self.folder.summary, summary)
+    def write_summary(self, summary: dict[str, Any]) -> bool:
+        try:
+            write_json(self.folder.summary, summary)
+        except OSError as e:
+            self.write_failed("summary", e)
+            return False
+        return True

@@ -281,8 +281,12 @@ class LearnerServer:
         if ev is not None:
             self.reporter.evaluated(ev)
             if self.evaluator.is_best(ev):
-                self.log(f"best evaluation so far: {self.reporter.eval_line(ev)}; saved "
-                         f"{self.run.save_best(ev)}")
+                try:
+                    saved = f"saved {self.run.save_best(ev)}"
+                except OSError as e:
+                    self.run.write_failed("best.pt", e)
+                    saved = "best.pt not written"
+                self.log(f"best evaluation so far: {self.reporter.eval_line(ev)}; {saved}")
         self.reporter.periodic(now)
         self.run.checkpoint_if_due(now)
 

@@ -53,6 +53,14 @@ SEED_STRIDE = 1009
 MAX_BYTES = 1 << 30  # what a worker accepts from its learner (parameters can be large)
 
 
+def say(text: str) -> None:
+    """A line to stderr; lost, not fatal, when its file cannot be written (a full disk)."""
+    try:
+        print(text, file=sys.stderr, flush=True)
+    except OSError:
+        pass
+
+
 class Shutdown(Exception):
     """Raised by the signal handler so that a blocking wait ends at once."""
 
@@ -155,7 +163,7 @@ class Worker:
         self.lost_since: float | None = None
 
     def log(self, text: str) -> None:
-        print(f"worker {self.name}: {text}", file=sys.stderr, flush=True)
+        say(f"worker {self.name}: {text}")
 
     def run(self) -> int:
         try:
@@ -322,11 +330,10 @@ def run_worker(opts: WorkerOptions) -> int:
     signal.signal(signal.SIGINT, _raise_shutdown)
     run_id = ""
     if opts.join:
-        def say(text: str) -> None:
-            print(f"worker {opts.name or opts.index}: {text}", file=sys.stderr, flush=True)
-
         try:
-            address, run_id = await_learner(opts.join, opts.give_up_after, say)
+            address, run_id = await_learner(
+                opts.join, opts.give_up_after,
+                lambda text: say(f"worker {opts.name or opts.index}: {text}"))
         except Shutdown:
             return 0
         opts = dataclasses.replace(opts, connect=address)
