@@ -4,12 +4,19 @@ Each checkpoint is one file written atomically (a3c.runs.atomic_write). ``index.
 the kept files with their SHA-256, newest last; it is the pointer to the latest good one and
 is itself replaced atomically after the file it names is on disk. Loading verifies the
 checksum and falls back to the previous good file when the newest is damaged.
+
+Each checkpoint also carries a digest of its own contents (``digest``: SHA-256 over every
+tensor's dtype, shape and bytes and every other value, key by key), so a file is verified
+without its index: a deleted or damaged index is rebuilt from the files that verify, and a
+``.pt`` loaded directly is checked too. A model whose weights are not finite (a diverged run)
+is not loaded either.
 """
 
 from __future__ import annotations
 
 import hashlib
 import io
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,16 +30,54 @@ from a3c.runs import atomic_write, read_json, write_json
 INDEX = "index.json"
 
 
+DIGEST = "digest"
+CKPT_NAME = re.compile(r"ckpt-(\d+)\.pt")
+
+
+def content_digest(payload: Any) -> str:
+    """SHA-256 over a checkpoint's contents as torch.load gives them back: dict keys in order
+    of their text, each tensor's dtype, shape and bytes, other values by repr."""
+    h = hashlib.sha256()
+
+    def feed(x: Any) -> None:
+        if isinstance(x, torch.Tensor):
+            t = x.detach().cpu().contiguous()
+            h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        elif isinstance(x, dict):
+            h.update(b"D%d" % len(x))
+            for k in sorted(x, key=repr):
+                h.update(repr(k).encode())
+                feed(x[k])
+        elif isinstance(x, (list, tuple)):
+            h.update(b"L%d" % len(x))
+            for v in x:
+                feed(v)
+        else:
+            h.update(repr(x).encode())
+
+    feed(payload)
+    return h.hexdigest()
+
+
+def encode_checkpoint(payload: dict[str, Any]) -> bytes:
+    """The bytes of a checkpoint file: ``payload`` with its content digest inside."""
+    buf = io.BytesIO()
+    torch.save({**payload, DIGEST: content_digest(payload)}, buf)
+    return buf.getvalue()
+
+
 def save_checkpoint(folder: Path, payload: dict[str, Any], updates: int, keep: int) -> Path:
     """Write ``payload`` as ckpt-<updates>.pt, update the index, prune to ``keep`` files."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    buf = io.BytesIO()
-    torch.save(payload, buf)
-    data = buf.getvalue()
+    data = encode_checkpoint(payload)
     name = f"ckpt-{updates:09d}.pt"
     atomic_write(folder / name, data)
-    entries = [e for e in _entries(folder) if e["file"] != name]
+    index = _read_index(folder)
+    if index is None:  # lost or damaged: rebuilt from the files, so none is dropped
+        index = rebuild_index(folder, lambda text: None)
+    entries = [e for e in index if e["file"] != name]
     entries.append({"file": name, "sha256": hashlib.sha256(data).hexdigest(),
                     "updates": updates, "bytes": len(data)})
     kept, dropped = entries[-keep:], entries[:-keep]
@@ -42,13 +87,88 @@ def save_checkpoint(folder: Path, payload: dict[str, Any], updates: int, keep: i
     return folder / name
 
 
-def _entries(folder: Path) -> list[dict[str, Any]]:
+def _read_index(folder: Path) -> list[dict[str, Any]] | None:
+    """The index's entries; None when it is missing or not an index (truncated, garbled)."""
     index = read_json(folder / INDEX)
     if not isinstance(index, dict) or not isinstance(index.get("checkpoints"), list):
-        return []
+        return None
     return [e for e in index["checkpoints"]
             if isinstance(e, dict) and isinstance(e.get("file"), str)
             and isinstance(e.get("sha256"), str)]
+
+
+def _entries(folder: Path) -> list[dict[str, Any]]:
+    return _read_index(folder) or []
+
+
+def checkpoint_files(folder: Path) -> list[Path]:
+    """The ckpt-<updates>.pt files of a folder, oldest first."""
+    found = [(int(m.group(1)), f) for f in Path(folder).glob("ckpt-*.pt")
+             if (m := CKPT_NAME.fullmatch(f.name))]
+    return [f for _, f in sorted(found)]
+
+
+def _entry(f: Path, data: bytes) -> dict[str, Any]:
+    m = CKPT_NAME.fullmatch(f.name)
+    return {"file": f.name, "sha256": hashlib.sha256(data).hexdigest(),
+            "updates": int(m.group(1)) if m else 0, "bytes": len(data)}
+
+
+def rebuild_index(folder: Path, say: Any) -> list[dict[str, Any]]:
+    """A new index.json from the checkpoint files that verify (their digest inside), oldest
+    first; says what it did. The entries it wrote."""
+    folder = Path(folder)
+    entries, unusable = [], []
+    for f in checkpoint_files(folder):
+        try:
+            _load_file(f, None)
+            entries.append(_entry(f, f.read_bytes()))
+        except (Unusable, OSError) as err:
+            unusable.append(f"{f.name} ({err})")
+    if entries or unusable:
+        write_json(folder / INDEX, {"checkpoints": entries})
+        skipped = f"; left out: {', '.join(unusable)}" if unusable else ""
+        say(f"{folder / INDEX} was missing or damaged: rebuilt it from {len(entries)} "
+            f"checkpoint files that verify{skipped}")
+    return entries
+
+
+def tidy(folder: Path, say: Any) -> None:
+    """After a crash: remove half-written temp files; index a complete checkpoint newer than
+    the index's newest (written just before a crash, its index update lost); delete the older
+    unindexed ones (a prune the crash interrupted) and any that do not verify."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return
+    for tmp in folder.glob(".*.tmp"):
+        tmp.unlink(missing_ok=True)
+        say(f"removed {tmp.name}, a checkpoint write a crash interrupted")
+    index = _read_index(folder)
+    if index is None:
+        if checkpoint_files(folder):
+            rebuild_index(folder, say)
+        return
+    known = {e["file"] for e in index}
+    newest = max((e.get("updates", 0) for e in index), default=-1)
+    adopted = []
+    for f in checkpoint_files(folder):
+        if f.name in known:
+            continue
+        m = CKPT_NAME.fullmatch(f.name)
+        usable = True
+        try:
+            _load_file(f, None)
+        except Unusable:
+            usable = False
+        if usable and m and int(m.group(1)) > newest:
+            adopted.append(_entry(f, f.read_bytes()))
+            say(f"indexed {f.name}, a complete checkpoint whose index update a crash lost")
+        else:
+            f.unlink(missing_ok=True)
+            say(f"removed {f.name}, an unindexed checkpoint "
+                + ("a crash left before it was pruned" if usable else "that does not verify"))
+    if adopted:
+        write_json(folder / INDEX, {"checkpoints": index + adopted})
 
 
 ZIP_MAGIC = b"PK\x03\x04"  # torch.save writes a zip archive
@@ -78,6 +198,15 @@ def _load_file(path: Path, sha256: str | None) -> dict[str, Any]:
     if not isinstance(obj, dict) or "model" not in obj or "config" not in obj:
         raise Unusable("not a checkpoint of this project (a torch file without a model and "
                        "its config)")
+    digest = obj.pop(DIGEST, None)
+    if digest is not None and digest != content_digest(obj):
+        raise Unusable("damaged: its contents do not match the digest written inside it")
+    model = obj["model"]
+    if isinstance(model, dict) and not all(
+            torch.isfinite(t).all() for t in model.values()
+            if isinstance(t, torch.Tensor) and t.is_floating_point()):
+        raise Unusable("its weights hold NaN or infinite values (the run diverged before it "
+                       "was saved)")
     return obj
 
 
@@ -103,9 +232,12 @@ def load_checkpoint(path: str | Path, log: Any = None) -> Loaded:
     if p.is_dir() and (p / "checkpoints").is_dir():
         p = p / "checkpoints"
     if p.is_dir():
-        entries = _entries(p)
+        entries = _read_index(p)
+        if entries is None:
+            entries = rebuild_index(p, say)
         if not entries:
-            raise UserError(f"no checkpoint index in {p}")
+            raise UserError(f"no usable checkpoint in {p}" if checkpoint_files(p)
+                            else f"no checkpoint in {p}")
         damaged: list[Path] = []
         for e in reversed(entries):
             f = p / e["file"]

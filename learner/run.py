@@ -5,7 +5,6 @@ a3c.checkpoint the crash-safe writes)."""
 from __future__ import annotations
 
 import dataclasses
-import io
 import math
 import statistics
 import sys
@@ -19,7 +18,14 @@ from typing import Any
 
 import torch
 
-from a3c.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint, set_aside
+from a3c.checkpoint import (
+    encode_checkpoint,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+    set_aside,
+    tidy,
+)
 from a3c.config import TrainConfig
 from a3c.errors import UserError
 from a3c.runs import RunDir, atomic_write, write_json
@@ -73,6 +79,7 @@ class Restored:
 
 def restore(folder: RunDir, rule: Rule, signature: str, log: Callable[[str], None]) -> Restored:
     """Load the newest good checkpoint of ``folder`` into ``rule``; set damaged ones aside."""
+    tidy(folder.checkpoints, log)
     loaded = load_checkpoint(folder.path, log=log)
     if loaded.damaged:
         set_aside(loaded.damaged)
@@ -186,11 +193,9 @@ class LearnerRun:
                    "signature": self.signature, "config": dataclasses.asdict(self.cfg),
                    "model": ev.state, "version": ev.version, "env_steps": ev.env_steps,
                    "eval_returns": returns}
-        buf = io.BytesIO()
-        torch.save(payload, buf)
         path = self.folder.checkpoints / BEST
         path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, buf.getvalue())  # OSError: the caller counts it
+        atomic_write(path, encode_checkpoint(payload))  # OSError: the caller counts it
         self.best = {"mean": statistics.fmean(returns), "episodes": len(returns),
                      "env_steps": ev.env_steps, "version": ev.version, "checkpoint": str(path)}
         return path
