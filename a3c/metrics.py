@@ -74,7 +74,8 @@ class MetricsLogger:
     same scalars to TensorBoard event files."""
 
     def __init__(self, folder: Path, *, tensorboard: bool = True, tracker: Any = None,
-                 on_error: Callable[[str, OSError], None] | None = None):
+                 on_error: Callable[[str, OSError], None] | None = None,
+                 purge_step: int | None = None):
         self.folder = Path(folder)
         self.tracker = tracker  # a3c.tracking.WandbTracker, when --wandb
         # a failed TensorBoard write (a full disk) is reported here; its writer is dropped and
@@ -82,6 +83,8 @@ class MetricsLogger:
         self.on_error = on_error
         self._tb_wanted = tensorboard
         self._tb_retry_at = 0.0
+        # a resumed run: TensorBoard hides the events past its checkpoint's env steps
+        self._purge_step = purge_step
         self._file, self._csv = _append_csv(self.folder / "metrics.csv",
                                             ("wall_s", "env_steps", "updates", *COLUMNS))
         self._episodes_file, self._episodes = _append_csv(self.folder / "episodes.csv",
@@ -94,7 +97,9 @@ class MetricsLogger:
     def _open_tb(self) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
-        self._tb = SummaryWriter(log_dir=str(self.folder), flush_secs=10)
+        self._tb = SummaryWriter(log_dir=str(self.folder), flush_secs=10,
+                                 purge_step=self._purge_step)
+        self._purge_step = None  # once
 
     def _scalar(self, tag: str, value: float, step: int) -> None:
         """One TensorBoard scalar; a failed write drops the writer until TB_RETRY_S later."""

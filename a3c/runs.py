@@ -5,6 +5,8 @@ runs/<name>/
     checkpoints/      atomic checkpoints and their index (see a3c.checkpoint)
     events.out.tfevents.*  TensorBoard
     metrics.csv       one row per log interval
+    episodes.csv      one row per finished training episode
+    learner.lock      the learner that owns the folder (host, pid), while it runs
     status.json       the learner's live state, rewritten about twice a second
     summary.json      written once at the end
     logs/             process logs when started by ``launch``
@@ -85,6 +87,7 @@ class RunDir:
         self.checkpoints = self.path / "checkpoints"
         self.config = self.path / "config.yaml"
         self.metrics = self.path / "metrics.csv"
+        self.episodes = self.path / "episodes.csv"
         self.status = self.path / "status.json"
         self.summary = self.path / "summary.json"
         self.logs = self.path / "logs"
@@ -104,3 +107,112 @@ class RunDir:
         except OSError as e:
             raise UserError(f"cannot create run folder {self.path}: {e.strerror}") from None
         atomic_write(self.config, config_yaml.encode())
+
+
+LOCK = "learner.lock"
+LOCK_FRESH_S = 30.0  # a lock held on another host counts as live if refreshed this recently
+
+
+class RunLock:
+    """One learner per run folder: ``learner.lock`` holds the owner's host and pid under an
+    flock kept for the learner's life (released by the kernel when the process dies), and is
+    emptied on a clean exit. A lock that names a process that is gone (its flock free, and on
+    another host, not refreshed for LOCK_FRESH_S) is taken over with a message."""
+
+    def __init__(self, path: Path, fd: int):
+        self.path = path
+        self.fd = fd
+        self.last_refresh = time.monotonic()
+
+    @classmethod
+    def acquire(cls, folder: Path, log: Any) -> RunLock:
+        import fcntl
+        import socket
+
+        folder = Path(folder)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            fd = os.open(folder / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise UserError(f"cannot lock run folder {folder}: {e.strerror}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise UserError(f"run folder {folder} is in use by {_holder(folder / LOCK)}; "
+                            "two learners would mix its checkpoints and metrics (stop that "
+                            "one first, or resume a copy of the folder)") from None
+        held = _read_lock(folder / LOCK)
+        host = socket.gethostname()
+        if held and held.get("host") not in (None, host):
+            age = time.time() - (folder / LOCK).stat().st_mtime
+            if age < LOCK_FRESH_S:
+                os.close(fd)
+                raise UserError(f"run folder {folder} is in use by {_holder(folder / LOCK)} "
+                                f"(its lock was refreshed {age:.0f}s ago)")
+        if held:
+            log(f"took over the stale lock of {_holder(folder / LOCK)}, which is no longer "
+                "running")
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps({"host": host, "pid": os.getpid(),
+                                  "since": time.strftime("%Y-%m-%d %H:%M:%S")}).encode(), 0)
+        os.fsync(fd)
+        return cls(folder / LOCK, fd)
+
+    def refresh(self, every: float = 5.0) -> None:
+        """Touch the lock (how a learner on another host sees that this one lives)."""
+        now = time.monotonic()
+        if now - self.last_refresh >= every:
+            self.last_refresh = now
+            try:
+                os.utime(self.fd)
+            except OSError:
+                pass
+
+    def release(self) -> None:
+        """Empty the lock (a clean exit leaves nothing to take over) and drop the flock."""
+        try:
+            os.ftruncate(self.fd, 0)
+        except OSError:
+            pass
+        os.close(self.fd)
+
+
+def _read_lock(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text() or "null")
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _holder(path: Path) -> str:
+    held = _read_lock(path) or {}
+    return (f"the learner with pid {held.get('pid', '?')} on host {held.get('host', '?')} "
+            f"(since {held.get('since', '?')})")
+
+
+def trim_rows(path: Path, env_steps: int) -> int:
+    """Drop the CSV rows of ``path`` whose env_steps column (the second) is past ``env_steps``
+    (written after the checkpoint a run resumes from); the number dropped."""
+    try:
+        lines = Path(path).read_text().splitlines(keepends=True)
+    except OSError:
+        return 0
+    if not lines:
+        return 0
+    kept = [lines[0]]
+    for line in lines[1:]:
+        cells = line.split(",", 2)
+        if not line.endswith("\n"):
+            continue  # a row a crash cut short
+        try:
+            if int(float(cells[1])) > env_steps:
+                continue
+        except (IndexError, ValueError):
+            continue  # a row a crash cut short
+        kept.append(line)
+    dropped = len(lines) - len(kept)
+    if dropped:
+        atomic_write(Path(path), "".join(kept).encode())
+    return dropped

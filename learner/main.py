@@ -26,7 +26,7 @@ from a3c.metrics import MetricsLogger
 from a3c.models import build_model, configure_torch, signature_extra
 from a3c.params import model_signature
 from a3c.resolve import Resolved
-from a3c.runs import RunDir, atomic_write, default_run_dir
+from a3c.runs import RunDir, RunLock, atomic_write, default_run_dir
 from a3c.settings import nested, target_value
 from a3c.tracking import WandbTracker
 from a3c.transport import bind_router, is_loopback
@@ -72,13 +72,31 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
     restored: Restored | None = None
     if opts.resume:
         folder = RunDir(Path(opts.resume))
-        restored = restore(folder, rule, signature, log)
+        if not folder.path.is_dir():
+            raise UserError(f"--resume {folder.path}: no such run folder")
+        lock = RunLock.acquire(folder.path, log)
+        try:
+            restored = restore(folder, rule, signature, log)
+        except BaseException:
+            lock.release()
+            raise
     else:
         folder = RunDir(Path(opts.run_dir) if opts.run_dir
                         else default_run_dir(cfg.env, cfg.algo))
         if folder.holds_run():
             raise UserError(f"{folder.path} already holds a run; pass a new --run-dir "
                             f"(or --resume {folder.path} to continue it)")
+        lock = None  # taken once bound: a busy port leaves no folder behind
+    try:
+        return _bind_and_serve(cfg, opts, folder, rule, signature, target, restored, lock)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _bind_and_serve(cfg: TrainConfig, opts: LearnerOptions, folder: RunDir, rule: Rule,
+                    signature: str, target: float | None, restored: Restored | None,
+                    held: RunLock | None) -> int:
     keys = server_keys(opts.keys) if opts.keys else None
     max_bytes = int(opts.max_message_mb * (1 << 20))
     ctx = zmq.Context()
@@ -90,14 +108,17 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
             auth.stop()
         ctx.term()
         raise
+    lock = held
     try:
+        if lock is None:
+            lock = RunLock.acquire(folder.path, log)
         resolved = Resolved(cfg, dataclasses.replace(opts, run_dir=str(folder.path)))
         if restored is None:
             folder.create(resolved.yaml())
         else:
             atomic_write(folder.config, resolved.yaml().encode())
         stop = StopRules(cfg.stop, target, restored.recent if restored else ())
-        run = LearnerRun(folder, cfg, rule, signature, stop, restored, log=log)
+        run = LearnerRun(folder, cfg, rule, signature, stop, restored, log=log, lock=lock)
         tracker = WandbTracker(opts.wandb, run_id=run.run_id, name=folder.path.name,
                                config=nested(cfg), folder=folder.path) if opts.wandb else None
         return _serve(run, sock, endpoint, max_bytes, opts.max_workers, tracker)
@@ -106,12 +127,15 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
         if auth is not None:
             auth.stop()
         ctx.term()
+        if held is None and lock is not None:
+            lock.release()
 
 
 def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
            max_workers: int, tracker: WandbTracker | None) -> int:
     t0 = time.monotonic()
-    metrics = MetricsLogger(run.folder.path, tracker=tracker, on_error=run.write_failed)
+    metrics = MetricsLogger(run.folder.path, tracker=tracker, on_error=run.write_failed,
+                            purge_step=run.restored.env_steps if run.restored else None)
     threading.excepthook = _thread_failed
     server = make_server(run, sock, endpoint, max_bytes=max_bytes, log=log,
                          max_workers=max_workers, metrics=metrics, status_lines=True)

@@ -28,7 +28,7 @@ from a3c.checkpoint import (
 )
 from a3c.config import TrainConfig
 from a3c.errors import UserError
-from a3c.runs import RunDir, atomic_write, write_json
+from a3c.runs import RunDir, RunLock, atomic_write, trim_rows, write_json
 from learner.base import Rule
 from learner.evaluation import Evaluation
 from learner.stoprules import StopRules
@@ -76,6 +76,10 @@ class Restored:
     recent: list[float]
     checkpoint: Path
 
+    @property
+    def env_steps(self) -> int:
+        return self.counters.env_steps
+
 
 def restore(folder: RunDir, rule: Rule, signature: str, log: Callable[[str], None]) -> Restored:
     """Load the newest good checkpoint of ``folder`` into ``rule``; set damaged ones aside."""
@@ -89,8 +93,12 @@ def restore(folder: RunDir, rule: Rule, signature: str, log: Callable[[str], Non
                         f"build {signature}: resume with the run's own model settings")
     rule.load_state_dict(ckpt)
     torch.set_rng_state(ckpt["rng"]["torch"])
-    log(f"resumed from {loaded.path}: version {rule.version}, "
-        f"{ckpt['counters']['env_steps']:,} env steps")
+    steps = int(ckpt["counters"]["env_steps"])
+    log(f"resumed from {loaded.path}: version {rule.version}, {steps:,} env steps")
+    for rows in (folder.metrics, folder.episodes):
+        dropped = trim_rows(rows, steps)
+        if dropped:
+            log(f"dropped {dropped} rows of {rows.name} written after that checkpoint")
     return Restored(str(ckpt["run_id"]), Counters.from_state(ckpt["counters"]),
                     [float(x) for x in ckpt.get("recent_returns", [])], loaded.path)
 
@@ -100,8 +108,9 @@ class LearnerRun:
 
     def __init__(self, folder: RunDir, cfg: TrainConfig, rule: Rule, signature: str,
                  stop: StopRules, restored: Restored | None = None,
-                 log: Callable[[str], None] | None = None):
+                 log: Callable[[str], None] | None = None, lock: RunLock | None = None):
         self.folder = folder
+        self.lock = lock  # this learner's hold on the folder (refreshed while it serves)
         self.log = log or (lambda text: print(text, file=sys.stderr, flush=True))
         self.cfg = cfg
         self.rule = rule

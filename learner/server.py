@@ -289,6 +289,8 @@ class LearnerServer:
                 self.log(f"best evaluation so far: {self.reporter.eval_line(ev)}; {saved}")
         self.reporter.periodic(now)
         self.run.checkpoint_if_due(now)
+        if self.run.lock is not None:
+            self.run.lock.refresh()
 
     def evaluate_final(self, episodes: int) -> Evaluation:
         """Training is over: spread ``episodes`` of the final evaluation over the live workers

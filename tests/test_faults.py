@@ -78,6 +78,11 @@ def test_learner_killed_then_resumed_is_rejoined_by_the_same_workers(tmp_path):
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["solved"] and summary["resumed_from"].endswith(last["file"])
     assert summary["updates"] > last["updates"]  # counters continued from the checkpoint
+    # the rows written between the checkpoint and the kill were dropped on resume: env steps
+    # never go backwards in metrics.csv or episodes.csv
+    for name in ("metrics.csv", "episodes.csv"):
+        steps = [int(r.split(",")[1]) for r in (run_dir / name).read_text().splitlines()[1:]]
+        assert steps == sorted(steps), name
     # both surviving workers (same processes) came back to the resumed learner
     times = [float(t) for t in re.findall(r"\[\s*([\d.]+)s\]: worker \S+ (?:re)?joined", out)]
     listening = float(re.search(r"\[\s*([\d.]+)s\]: run \w+ listening", out).group(1))
