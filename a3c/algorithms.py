@@ -38,6 +38,10 @@ def _ppo_async(cfg: TrainConfig) -> bool:
     return cfg.ppo.asynchronous
 
 
+def _ppo_sync(cfg: TrainConfig) -> bool:
+    return not cfg.ppo.asynchronous
+
+
 def _rollout_steps(cfg: TrainConfig, stats: Stats) -> int:
     """A gradient over one rollout: at most envs x t_max env steps."""
     return cfg.envs_per_worker * cfg.t_max
@@ -63,6 +67,8 @@ class Algorithm:
     # workers compute the next payload while the learner answers (one version of lag)
     pipelined: Callable[[TrainConfig], bool] = _always
     bootstrap_obs: bool = False  # rollouts also carry the observation after their last step
+    # its steps wait at a barrier for every live worker (at most --sync-timeout)
+    synchronous: Callable[[TrainConfig], bool] = _never
     # the most env steps one gradient payload may claim (rollouts and transitions show theirs
     # in their mask); see learner.trust
     max_gradient_steps: Callable[[TrainConfig, Stats], int] = _rollout_steps
@@ -108,11 +114,12 @@ register(Algorithm(
 register(Algorithm(
     "a2c", "synchronous actor-critic: one gradient per live worker, averaged", GRADIENTS,
     rule="learner.a3c:A2CRule", agent="workers.agents:GradientAgent",
-    model="a3c.models:actor_critic_model", groups=_AC, pipelined=_never))
+    model="a3c.models:actor_critic_model", groups=_AC, pipelined=_never, synchronous=_always))
 register(Algorithm(
     "ppo", "proximal policy optimization: rollouts, epochs of clipped updates", ROLLOUT,
     rule="learner.ppo:PPORule", agent="workers.agents:RolloutAgent",
-    model="a3c.models:actor_critic_model", groups=(*_AC, "ppo"), pipelined=_ppo_async))
+    model="a3c.models:actor_critic_model", groups=(*_AC, "ppo"), pipelined=_ppo_async,
+    synchronous=_ppo_sync))
 register(Algorithm(
     "impala", "IMPALA: rollouts from stale policies corrected by V-trace, asynchronous",
     ROLLOUT, rule="learner.impala:ImpalaRule", agent="workers.agents:RolloutAgent",

@@ -369,7 +369,7 @@ def cmd_keys(ns: argparse.Namespace) -> int:
 
     if ns.workers < 1:
         raise UserError("--workers must be >= 1")
-    made = generate(ns.dir, ns.workers)
+    made = generate(ns.dir, ns.workers, log=lambda text: print(text, file=sys.stderr))
     print(f"{len(made)} key pairs made in {ns.dir}: give workers {ns.dir}/learner.key and "
           f"their own workers/worker-<i>.key_secret; the learner uses {ns.dir}/learner.key_secret"
           f" and admits the public keys in {ns.dir}/allowed/")

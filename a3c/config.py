@@ -124,8 +124,9 @@ class ActorCriticConfig:
     entropy_coef: float = opt(0.01, "entropy bonus coefficient", minimum=0.0)
     max_staleness: int = opt(16, "a3c, impala, pg: drop payloads computed more than this many "
                              "versions ago", minimum=0)
-    sync_timeout: float = opt(10.0, "a2c and synchronous ppo: seconds a step waits for the "
-                              "slowest live worker before going on without it",
+    sync_timeout: float = opt(5.0, "a2c and synchronous ppo: seconds a step waits for the "
+                              "slowest live worker before going on without it (shorter than "
+                              "--heartbeat-timeout; a worker that dies is dropped at once)",
                               exclusive_minimum=0.0)
 
 

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import os
 import shutil
+import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -42,24 +44,47 @@ class ClientKeys:
     server_public: bytes
 
 
-def generate(folder: str, workers: int) -> list[Path]:
-    """Make the learner's pair and ``workers`` worker pairs (existing files are kept)."""
+def generate(folder: str, workers: int, log: Callable[[str], None] | None = None
+             ) -> list[Path]:
+    """Make the learner's pair and ``workers`` worker pairs (existing files are kept). Every
+    secret file is 0600 from the moment it exists (made in a private folder, then moved into
+    place); an existing secret that others can read is made 0600, and said so."""
+    say = log or (lambda text: None)
     root = Path(folder)
     made = []
     (root / "workers").mkdir(parents=True, exist_ok=True)
     (root / "allowed").mkdir(exist_ok=True)
-    if not (root / "learner.key_secret").exists():
-        zmq.auth.create_certificates(str(root), "learner")
-        made.append(root / "learner.key_secret")
+    pairs = [(root, "learner")] + [(root / "workers", f"worker-{i}") for i in range(workers)]
+    for where, name in pairs:
+        secret = where / f"{name}.key_secret"
+        if secret.exists():
+            if secret.stat().st_mode & 0o077:
+                os.chmod(secret, 0o600)
+                say(f"{secret} was readable by others: made it 0600 (a secret key others "
+                    "read is no secret: consider making new keys)")
+        else:
+            _create_pair(where, name)
+            made.append(secret)
     for i in range(workers):
-        name = f"worker-{i}"
-        if not (root / "workers" / f"{name}.key_secret").exists():
-            zmq.auth.create_certificates(str(root / "workers"), name)
-            made.append(root / "workers" / f"{name}.key_secret")
-        shutil.copyfile(root / "workers" / f"{name}.key", root / "allowed" / f"{name}.key")
-    for secret in made:
-        os.chmod(secret, 0o600)
+        shutil.copyfile(root / "workers" / f"worker-{i}.key", root / "allowed" / f"worker-{i}.key")
     return made
+
+
+def _create_pair(where: Path, name: str) -> None:
+    """``name``.key (0644) and ``name``.key_secret (0600) in ``where``, never readable by others
+    on the way: written with umask 077 in a fresh 0700 folder beside them, then renamed."""
+    private = Path(tempfile.mkdtemp(dir=where, prefix=".keys-"))
+    old = os.umask(0o077)
+    try:
+        zmq.auth.create_certificates(str(private), name)
+    finally:
+        os.umask(old)
+    try:
+        os.replace(private / f"{name}.key_secret", where / f"{name}.key_secret")
+        os.chmod(private / f"{name}.key", 0o644)
+        os.replace(private / f"{name}.key", where / f"{name}.key")
+    finally:
+        shutil.rmtree(private, ignore_errors=True)
 
 
 def _load(path: Path, secret: bool) -> tuple[bytes, bytes | None]:

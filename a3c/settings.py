@@ -206,7 +206,7 @@ def validate(cfg: TrainConfig) -> None:
     """Raise UserError naming the first bad value (bounds are checked while coercing)."""
     from a3c.algorithms import algorithm
 
-    algorithm(cfg.algo)
+    algo = algorithm(cfg.algo)
     for s in SETTINGS.values():  # also for configs built in code, not from flat values
         check_value(s, value_of(cfg, s.name))
     hidden = cfg.model.hidden
@@ -217,6 +217,11 @@ def validate(cfg: TrainConfig) -> None:
     target_value(cfg.stop.target_return)
     if cfg.run.heartbeat_timeout <= cfg.run.heartbeat_interval:
         raise UserError("--heartbeat-timeout must be longer than --heartbeat-interval")
+    if algo.synchronous(cfg) and cfg.ac.sync_timeout >= cfg.run.heartbeat_timeout:
+        raise UserError(f"--sync-timeout ({cfg.ac.sync_timeout:g}s) must be shorter than "
+                        f"--heartbeat-timeout ({cfg.run.heartbeat_timeout:g}s): a step that "
+                        "waits as long as a silent worker is remembered would forget a "
+                        "healthy one that is merely late")
 
 
 def validate_options(obj: Any) -> None:

@@ -8,6 +8,7 @@ and every receive is preceded by a poll with a timeout (see the callers).
 from __future__ import annotations
 
 import errno
+import secrets
 import socket
 from typing import Any
 
@@ -94,8 +95,13 @@ def bind_router(ctx: zmq.Context, address: str, *, max_bytes: int,
         sock.curve_secretkey = curve.secret
         sock.curve_publickey = curve.public
         sock.curve_server = True
-    # A worker that reconnects with its old identity takes over its old route.
-    sock.setsockopt(zmq.ROUTER_HANDOVER, 1)
+    # No handover: a second connection with a live routing id is refused by ZeroMQ itself (a
+    # worker's reconnect uses a new one, see routing_id), and ZMTP heartbeats close
+    # connections whose peer vanished without a FIN (a lost host), which the learner's socket
+    # monitor reports at once.
+    sock.setsockopt(zmq.ROUTER_HANDOVER, 0)
+    sock.setsockopt(zmq.HEARTBEAT_IVL, 2000)
+    sock.setsockopt(zmq.HEARTBEAT_TIMEOUT, 10000)
     # Sending to a peer that is gone raises instead of dropping silently, so it can be counted.
     sock.setsockopt(zmq.ROUTER_MANDATORY, 1)
     try:
@@ -112,7 +118,7 @@ def bind_router(ctx: zmq.Context, address: str, *, max_bytes: int,
 
 def connect_dealer(ctx: zmq.Context, address: str, identity: bytes, *, max_bytes: int,
                    curve: ClientKeys | None = None) -> zmq.Socket:
-    """A DEALER with a stable identity connected to ``address`` (connects lazily)."""
+    """A DEALER with routing id ``identity`` connected to ``address`` (connects lazily)."""
     sock = _socket(ctx, zmq.DEALER, max_bytes)
     sock.setsockopt(zmq.IDENTITY, identity)
     if curve is not None:
@@ -125,6 +131,16 @@ def connect_dealer(ctx: zmq.Context, address: str, identity: bytes, *, max_bytes
         sock.close(0)
         raise UserError(f"cannot connect to {address}: {e.strerror}") from None
     return sock
+
+
+def routing_id(name: str) -> bytes:
+    """A worker connection's routing id: its name and a token nobody can guess."""
+    return f"{name}~{secrets.token_hex(8)}".encode()
+
+
+def name_of(routing: bytes) -> str:
+    """The worker name in a routing id (what logs and status show, never the token)."""
+    return routing.decode(errors="replace").rsplit("~", 1)[0][:80]
 
 
 def send(sock: zmq.Socket, msg: Message, identity: bytes | None = None,

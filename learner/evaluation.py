@@ -24,6 +24,7 @@ import torch
 
 from a3c.config import TrainConfig
 from a3c.protocol import EVAL, Message
+from a3c.transport import name_of
 from learner.base import Rule
 
 SHARE_SEED_STRIDE = 1000  # each share's envs start at seed + stride * share
@@ -151,7 +152,7 @@ class Evaluator:
                 if identity not in live:
                     share.given_up = True
                     self.log(f"evaluation {self.current.id}: worker "
-                             f"{identity.decode(errors='replace')} is gone; its "
+                             f"{name_of(identity)} is gone; its "
                              f"{share.episodes} episodes are given up")
 
     def finished(self) -> Evaluation | None:

@@ -139,6 +139,14 @@ def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
     threading.excepthook = _thread_failed
     server = make_server(run, sock, endpoint, max_bytes=max_bytes, log=log,
                          max_workers=max_workers, metrics=metrics, status_lines=True)
+    try:
+        return _serve_run(run, server, tracker, t0)
+    finally:
+        server.close()  # its socket monitor, before the socket and context close
+
+
+def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | None,
+               t0: float) -> int:
     reporter = server.reporter
     _install_signal_handlers(server)
     reason = server.serve()

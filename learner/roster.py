@@ -1,4 +1,11 @@
-"""The learner's roster of workers: who is live, their slots, what each has done."""
+"""The learner's roster of workers: who is live, their slots, what each has done.
+
+Entries are keyed by routing id (``NAME~token``, a3c.transport.routing_id) and shown by name.
+A name is one worker: a second live connection claiming it is refused (``identity``), unless,
+under CURVE, it holds the same key (the same worker reconnecting), and each name is bound to
+the first key it was seen with, so another allowlisted key cannot speak for it. A worker's
+connection closing (the socket monitor's disconnect, by file descriptor) forgets it at once.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from a3c.protocol import ProtocolError, Stats
+from a3c.transport import name_of
 from learner.trust import Backing
 
 
@@ -29,16 +37,24 @@ class WorkerEntry:
     updates: int = 0
     state: str = "joined"
     backing: Backing = field(default_factory=Backing)  # what its episodes may claim
+    user_id: str | None = None  # its CURVE public key (ZAP User-Id); None without CURVE
+    fd: int | None = None  # the socket its messages arrive on (for disconnect events)
+
+
+JOIN_LINES = 30  # join, reconnect and leave lines logged per minute
 
 
 class Roster:
-    """Live workers by identity. Slots are handed out once per identity and never reused."""
+    """Live workers by routing id. A slot is handed out once per name and kept by it."""
 
     def __init__(self, max_workers: int, log: Callable[[str], None]):
         self.max_workers = max_workers
         self.log = log
         self.workers: dict[bytes, WorkerEntry] = {}
         self.next_slot = 0
+        self.slots: dict[str, int] = {}  # a name keeps its slot (and seeds) when it returns
+        self.keys: dict[str, str] = {}  # name -> the CURVE key it first came with
+        self.window_start, self.lines, self.held = time.monotonic(), 0, 0
 
     def __len__(self) -> int:
         return len(self.workers)
@@ -55,27 +71,77 @@ class Roster:
     def entries(self) -> list[tuple[bytes, WorkerEntry]]:
         return list(self.workers.items())
 
-    def admit(self, identity: bytes, *, host: str = "", pid: int = 0,
-              verb: str = "joined") -> WorkerEntry:
-        """The entry of ``identity``, registering it if new (ProtocolError 'full' when the
-        roster is at --max-workers); marks it seen now. A hello names the process behind the
-        identity (a restarted worker keeps its name, not its pid)."""
+    def admit(self, identity: bytes, *, host: str = "", pid: int = 0, verb: str = "joined",
+              user_id: str | None = None, fd: int | None = None) -> WorkerEntry:
+        """The entry of ``identity``, registering it if new; marks it seen now. ProtocolError
+        'full' at --max-workers, 'identity' for a name that is live on another connection
+        or bound to another key. A hello names the process behind the identity."""
         entry = self.workers.get(identity)
-        if entry is not None and pid and (pid, host[:100]) != (entry.pid, entry.host):
-            entry.pid, entry.host = pid, host[:100]
-            self.log(f"worker {entry.name} is now process {pid} on {host[:100]}")
+        if entry is not None and entry.user_id != user_id:
+            raise ProtocolError("identity", "this connection's key is not the one it joined "
+                                            "with")
         if entry is None:
-            if len(self.workers) >= self.max_workers:
-                raise ProtocolError("full", f"{self.max_workers} workers already known")
-            now = time.monotonic()
-            entry = WorkerEntry(name=identity.decode(errors="replace")[:80],
-                                slot=self.next_slot, host=host[:100], pid=pid, last_seen=now,
-                                joined=now)
-            self.next_slot += 1
-            self.workers[identity] = entry
-            self.log(f"worker {entry.name} {verb} (slot {entry.slot}, {len(self.workers)} live)")
+            entry = self._register(identity, verb, user_id)
+        if pid and (pid, host[:100]) != (entry.pid, entry.host):
+            if entry.pid:
+                self.log(f"worker {entry.name} is now process {pid} on {host[:100]}")
+            entry.pid, entry.host = pid, host[:100]
+        if fd is not None:
+            entry.fd = fd
         entry.last_seen = time.monotonic()
         return entry
+
+    def _register(self, identity: bytes, verb: str, user_id: str | None) -> WorkerEntry:
+        name = name_of(identity)
+        bound = self.keys.get(name)
+        if bound is not None and bound != user_id:
+            raise ProtocolError("identity", f"the name {name} belongs to another key")
+        live = next(((i, e) for i, e in self.workers.items() if e.name == name), None)
+        if live is not None:
+            if user_id is None:
+                raise ProtocolError("identity", f"a live worker already uses the name {name}")
+            old, entry = live  # the same key: the same worker, on a new connection
+            del self.workers[old]
+            self.workers[identity] = entry
+            self.limited(f"worker {name} reconnected")
+            return entry
+        if len(self.workers) >= self.max_workers:
+            raise ProtocolError("full", f"{self.max_workers} workers already known")
+        now = time.monotonic()
+        if name not in self.slots:
+            self.slots[name] = self.next_slot
+            self.next_slot += 1
+        if user_id is not None:
+            self.keys[name] = user_id
+        entry = WorkerEntry(name=name, slot=self.slots[name], host="", pid=0, last_seen=now,
+                            joined=now, user_id=user_id)
+        self.workers[identity] = entry
+        self.limited(f"worker {name} {verb} (slot {entry.slot}, {len(self.workers)} live)")
+        return entry
+
+    def limited(self, text: str) -> None:
+        """A join line, at most JOIN_LINES a minute (a flood of hellos is not a flood of
+        lines); the lines held back are counted in the next one."""
+        now = time.monotonic()
+        if now - self.window_start >= 60.0:
+            self.window_start, self.lines, held = now, 0, self.held
+            self.held = 0
+            if held:
+                self.log(f"({held} more join lines in the last minute were not logged)")
+        if self.lines < JOIN_LINES:
+            self.lines += 1
+            self.log(text)
+        else:
+            self.held += 1
+
+    def disconnected(self, fd: int) -> list[bytes]:
+        """The connection on ``fd`` closed: forget its workers now; their identities. (A
+        worker told to stop stays in the roster's last rows, as stopped.)"""
+        gone = [i for i, e in self.workers.items() if e.fd == fd and e.state != "stopped"]
+        for identity in gone:
+            entry = self.workers.pop(identity)
+            self.limited(f"worker {entry.name} disconnected ({len(self.workers)} live)")
+        return gone
 
     def record(self, entry: WorkerEntry, stats: Stats) -> None:
         """A worker's own counters from its report."""

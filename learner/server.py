@@ -10,12 +10,14 @@ around the loop each have one job: the roster of workers (learner.roster), the s
 
 from __future__ import annotations
 
+import math
 import time
 import traceback
 from collections.abc import Callable
 
 import numpy as np
 import zmq
+from zmq.utils.monitor import recv_monitor_message
 
 from a3c.algorithms import Algorithm, algorithm
 from a3c.metrics import MetricsLogger
@@ -37,7 +39,7 @@ from a3c.protocol import (
     parse_stats,
 )
 from a3c.settings import nested
-from a3c.transport import recv, send
+from a3c.transport import name_of, recv, send
 from learner.base import Outcome
 from learner.evaluation import Evaluation, Evaluator
 from learner.reporting import Reporter
@@ -47,6 +49,14 @@ from learner.trust import Trust
 
 DRAIN_LIMIT = 256  # messages handled per poll before replies are flushed
 PERIODIC_S = 0.25
+# hellos: one per connection per HELLO_GAP_S, and a bucket of HELLO_BURST welcomes refilled at
+# HELLO_RATE a second for all connections together; beyond them a hello gets a short 'busy'
+# error, not a welcome with the parameters
+HELLO_GAP_S = 0.5
+HELLO_RATE = 20.0
+HELLO_BURST = 64.0
+MONITORED = (zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+             | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
 EVAL_SEED_OFFSET = 1_000_000  # evaluation envs never share the training envs' seeds
 
 
@@ -73,6 +83,19 @@ class LearnerServer:
         self.replies: dict[bytes, int] = {}  # answers due at the next flush
         self.last_periodic = 0.0
         self.final = False  # training is over: payloads are answered, not learned from
+        # disconnects forget workers at once; failed handshakes (CURVE) are counted
+        self.monitor: zmq.Socket | None = sock.get_monitor_socket(MONITORED)
+        self.last_hello: dict[bytes, float] = {}
+        self.hello_tokens, self.hello_refill = HELLO_BURST, time.monotonic()
+        self.handshake_logged = 0.0
+        self.peer: tuple[str | None, int | None] = (None, None)  # of the message in hand
+
+    def close(self) -> None:
+        """Stop the socket monitor (before the socket and its context close)."""
+        if self.monitor is not None:
+            self.sock.disable_monitor()
+            self.monitor.close(0)
+            self.monitor = None
 
     def serve(self) -> str:
         """Run until stopped; returns the stop reason."""
@@ -89,6 +112,7 @@ class LearnerServer:
 
     def pump(self) -> None:
         """Handle what arrives within 50 ms (up to DRAIN_LIMIT messages), then reply."""
+        self.watch()
         if self.sock.poll(50, zmq.POLLIN):
             for _ in range(DRAIN_LIMIT):
                 try:
@@ -100,9 +124,28 @@ class LearnerServer:
                     break
             self.flush_replies()
 
+    def watch(self) -> None:
+        """Socket monitor events: a closed connection forgets its workers now (a synchronous
+        step goes on without them at once); a failed handshake is counted and logged (at most
+        once a minute)."""
+        while self.monitor is not None and self.monitor.poll(0):
+            event = recv_monitor_message(self.monitor)
+            if event["event"] == zmq.EVENT_DISCONNECTED:
+                for identity in self.roster.disconnected(int(event["value"])):
+                    self.waiting.pop(identity, None)
+                    self.last_hello.pop(identity, None)
+                continue
+            self.counters.rejected["handshake"] += 1
+            now = time.monotonic()
+            if now - self.handshake_logged >= 60.0:
+                self.handshake_logged = now
+                self.log(f"a connection failed its handshake (a client without an allowlisted "
+                         f"CURVE key?); {self.counters.rejected['handshake']} so far")
+
     def handle(self, frames: list[zmq.Frame]) -> None:
         """Decode, validate and dispatch one message; never raises on bad input."""
         identity = frames[0].bytes
+        self.peer = _peer(frames)
         try:
             msg = decode(frames[1:], max_bytes=self.max_bytes)
             self.reporter.interval.bytes_in += msg.nbytes
@@ -117,7 +160,7 @@ class LearnerServer:
         rejected = self.counters.rejected
         rejected[err.reason] += 1
         if sum(rejected.values()) <= 20 or err.reason in ("signature", "version"):
-            self.log(f"rejected a message from {identity[:40]!r}: {err}")
+            self.log(f"rejected a message from {name_of(identity)!r}: {err}")
         self._send(identity, error_message(err.reason, err.detail, run_id=self.run.run_id))
 
     def dispatch(self, identity: bytes, msg: Message) -> None:
@@ -155,7 +198,8 @@ class LearnerServer:
         if msg.run_id != self.run.run_id:
             raise ProtocolError("run_id", f"run {msg.run_id!r} is not this run "
                                           f"({self.run.run_id})")
-        return self.roster.admit(identity, verb="rejoined")
+        user_id, fd = self.peer
+        return self.roster.admit(identity, verb="rejoined", user_id=user_id, fd=fd)
 
     def on_hello(self, identity: bytes, msg: Message) -> None:
         body = msg.body
@@ -172,13 +216,32 @@ class LearnerServer:
             self._send(identity, Message(STOP, run_id=self.run.run_id, seq=msg.seq,
                                          body={"reason": self.stop.reason}))
             return
-        entry = self.roster.admit(identity, host=host, pid=pid)
+        self.pace_hello(identity)
+        user_id, fd = self.peer
+        entry = self.roster.admit(identity, host=host, pid=pid, user_id=user_id, fd=fd)
         entry.version = self.rule.version
         body = {"config": self.config_body, "signature": self.run.signature,
                 "slot": entry.slot}
         self._send(identity, Message(WELCOME, run_id=self.run.run_id, seq=msg.seq,
                                      version=self.rule.version, body=body,
                                      tensors={"params": self.rule.params()}), copy=True)
+
+    def pace_hello(self, identity: bytes) -> None:
+        """ProtocolError 'busy' for a hello too soon after this connection's last one, or
+        beyond the welcomes all connections may get now (each welcome carries the model)."""
+        now = time.monotonic()
+        if now - self.last_hello.get(identity, -math.inf) < HELLO_GAP_S:
+            raise ProtocolError("busy", f"one hello per {HELLO_GAP_S}s per connection")
+        self.hello_tokens = min(HELLO_BURST,
+                                self.hello_tokens + (now - self.hello_refill) * HELLO_RATE)
+        self.hello_refill = now
+        if self.hello_tokens < 1.0:
+            raise ProtocolError("busy", "too many hellos now; try again in a second")
+        self.hello_tokens -= 1.0
+        self.last_hello[identity] = now
+        if len(self.last_hello) > 4 * self.roster.max_workers:  # bounded memory
+            self.last_hello = {i: t for i, t in self.last_hello.items()
+                               if now - t < HELLO_GAP_S}
 
     def on_payload(self, identity: bytes, entry: WorkerEntry, msg: Message) -> None:
         """Gradients, a rollout or transitions: validated in full, then given to the rule."""
@@ -343,6 +406,21 @@ class LearnerServer:
                 continue
             self._send(frames[0].bytes, Message(STOP, run_id=self.run.run_id,
                                                 body={"reason": reason}))
+
+
+def _peer(frames: list[zmq.Frame]) -> tuple[str | None, int | None]:
+    """The sender's CURVE key (ZAP User-Id; None without CURVE) and socket descriptor."""
+    try:
+        value = frames[-1].get("User-Id")
+        user_id = value if isinstance(value, str) and value else None
+    except zmq.ZMQError:
+        user_id = None
+    fd: int | None
+    try:
+        fd = int(frames[-1].get(zmq.SRCFD))
+    except (zmq.ZMQError, TypeError, ValueError):
+        fd = None
+    return user_id, fd
 
 
 def make_server(run: LearnerRun, sock: zmq.Socket, endpoint: str, *, max_bytes: int,

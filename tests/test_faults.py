@@ -137,4 +137,9 @@ def test_a2c_barrier_goes_on_when_a_worker_is_killed(tmp_path):
             proc.kill()
     assert proc.returncode == 0, out + err
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["solved"] and summary["sync_missed"] >= 1, summary
+    assert summary["solved"], summary
+    # the socket monitor saw the connection close: the worker was forgotten at once, not
+    # after --heartbeat-timeout of silence, so the barrier never waited for it
+    log = (run_dir / "logs" / "learner.log").read_text()
+    assert f"worker {status['workers'][0]['name']} disconnected" in log, log
+    assert "forgot worker" not in log

@@ -291,7 +291,8 @@ def test_learner_survived_counted_everything_and_kept_its_model(live):
     assert total > 1000
     # only the real worker's gradients were ever applied
     by_name = {w["name"]: w for w in status["workers"]}
-    assert by_name["fuzzer"]["updates"] == by_name["flooder"]["updates"] == 0
+    assert by_name["fuzzer"]["updates"] == 0
+    assert "flooder" not in by_name  # its connection closed: forgotten at once
     real = [w for n, w in by_name.items() if n not in ("fuzzer", "flooder")]
     assert len(real) == 1 and real[0]["updates"] == status["updates"] == status["version"]
     live.learner.send_signal(signal.SIGTERM)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -109,10 +110,15 @@ def test_launch_restarts_a_killed_worker_and_still_solves(tmp_path):
     s = summary(run_dir)
     assert s["solved"], s
     logs = (run_dir / "logs" / "learner.log").read_text()
-    assert logs.count("joined") == 2  # two workers; the restarted one keeps its name
+    # the killed worker's connection closed: forgotten at once; its restart keeps its name
+    # and its slot (so its seeds)
+    assert f"worker {victim_name} disconnected" in logs
+    joins = re.findall(rf"worker {re.escape(victim_name)} joined \(slot (\d+)", logs)
+    assert len(joins) == 2 and joins[0] == joins[1], logs
+    assert logs.count("joined") == 3
     final = json.loads((run_dir / "status.json").read_text())["workers"]
     (again,) = [w for w in final if w["name"] == victim_name]
-    assert again["pid"] != victim and f"is now process {again['pid']}" in logs
+    assert again["pid"] != victim
 
 
 def _wait_for_training(run_dir: Path, timeout: float = 60) -> dict:

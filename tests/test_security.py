@@ -82,8 +82,17 @@ def seen(run_dir) -> tuple:
 
 
 def nothing_new(before: tuple, after: tuple) -> bool:
-    """No worker joined (known ones may be forgotten meanwhile), nothing rejected or applied."""
-    return after[0] <= before[0] and after[1:] == before[1:]
+    """No worker joined (known ones may be forgotten meanwhile), no message rejected or
+    applied (failed handshakes are counted apart: see handshakes())."""
+    def messages(rejected: dict) -> dict:
+        return {k: v for k, v in rejected.items() if k != "handshake"}
+
+    return (after[0] <= before[0] and messages(after[1]) == messages(before[1])
+            and after[2] == before[2])
+
+
+def handshakes(state: tuple) -> int:
+    return state[1].get("handshake", 0)
 
 
 def test_listed_key_is_answered(curve_learner, keys):
@@ -105,7 +114,11 @@ def test_clients_without_the_right_keys_get_nothing(curve_learner, keys, tmp_pat
     assert not hello_gets_reply(addr, None)  # no key at all
     assert not hello_gets_reply(addr, (stranger_pub, stranger_sec, server))  # not allowlisted
     assert not hello_gets_reply(addr, (listed_pub, listed_sec, wrong_server))  # wrong server key
-    assert nothing_new(before, seen(run_dir))
+    after = seen(run_dir)
+    assert nothing_new(before, after)
+    # each client that failed its handshake was counted (the keyless one, and the one with
+    # a key not in the allowlist, at least once each; ZeroMQ retries them)
+    assert handshakes(after) >= handshakes(before) + 2, after
 
 
 def test_unlisted_worker_process_reports_the_failed_handshake(curve_learner, keys, tmp_path):

@@ -46,6 +46,7 @@ def server(tmp_path, port):
     yield srv
     srv.stop.request("test")
     thread.join(5)
+    srv.close()
     sock.close(0)
     ctx.term()
 

@@ -4,8 +4,14 @@ A request ends without a reply in two ways. The learner's connection drops (a so
 sees it at once, e.g. when the learner is killed): the request is lost, ZeroMQ reconnects by
 itself, and the caller says hello again after a short backoff. Or nothing comes back within
 the timeout: the socket is closed (LINGER 0), and after a capped exponential backoff a new one
-connects with the same identity. Either way a learner restarted from a checkpoint is rejoined
-without restarting the worker.
+connects. Either way a learner restarted from a checkpoint is rejoined without restarting the
+worker.
+
+Each connection's ZeroMQ routing id is the worker's name and a random token,
+``NAME~<16 hex digits>``: the learner shows and logs the name only, so nobody who reads a
+status file or a log can send as a live worker (the learner refuses a second connection that
+claims a live worker's name, and under CURVE binds each name to its key). ``give_up_at`` (a
+monotonic time) bounds every wait and backoff, so a worker gives up when its patience ends.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from zmq.utils.monitor import recv_monitor_message
 
 from a3c.keys import ClientKeys
 from a3c.protocol import STOP, Message, ProtocolError, decode
-from a3c.transport import connect_dealer, recv, send
+from a3c.transport import connect_dealer, recv, routing_id, send
 
 MONITORED = (zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
              | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
@@ -52,10 +58,13 @@ class LearnerClient:
         self.wait_s = 0.0
         self.auth_failures = 0
         self.wire_dtype = "float32"  # the run's --wire-dtype, from the welcome
+        self.give_up_at: float | None = None  # no wait or backoff runs past this
+        self.routing_id = b""
         self._connect()
 
     def _connect(self) -> None:
-        self.sock = connect_dealer(self.ctx, self.address, self.identity.encode(),
+        self.routing_id = routing_id(self.identity)
+        self.sock = connect_dealer(self.ctx, self.address, self.routing_id,
                                    max_bytes=self.max_bytes, curve=self.curve)
         self.monitor = self.sock.get_monitor_socket(MONITORED)
         self.poller = zmq.Poller()
@@ -72,8 +81,11 @@ class LearnerClient:
 
     def _back_off(self, why: str) -> None:
         self.backoff = min(self.max_backoff, max(0.25, self.backoff * 2))
-        self.log(f"{why}; retrying in {self.backoff:.2f}s")
-        time.sleep(self.backoff)
+        pause = self.backoff
+        if self.give_up_at is not None:
+            pause = max(0.0, min(pause, self.give_up_at - time.monotonic()))
+        self.log(f"{why}; retrying in {pause:.2f}s")
+        time.sleep(pause)
 
     def reconnect(self) -> None:
         """Drop the socket and its queued messages, back off, connect again."""
@@ -108,6 +120,8 @@ class LearnerClient:
         connection dropped (backed off) or the timeout passed (reconnected)."""
         start = time.monotonic()
         deadline = start + (timeout if timeout is not None else self.request_timeout)
+        if self.give_up_at is not None:
+            deadline = min(deadline, max(self.give_up_at, start + 0.05))
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:

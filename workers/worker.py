@@ -194,6 +194,7 @@ class Worker:
 
     def handshake(self) -> Message | None:
         """Hello until welcomed; None when told to stop or out of patience."""
+        self.start_patience(time.monotonic())
         while True:
             sig = self.session.signature if self.session is not None else ""
             reply = self.client.request(Message(HELLO, body={
@@ -205,7 +206,7 @@ class Worker:
                          f"run {self.run_id}")
                 time.sleep(min(self.opts.max_backoff, 1.0))
             elif reply is not None and reply.kind == WELCOME:
-                self.lost_since = None
+                self.found_learner()
                 return reply
             if reply is not None and reply.kind == STOP:
                 self.log(f"learner says stop ({reply.body.get('reason', '')})")
@@ -217,13 +218,24 @@ class Worker:
                 time.sleep(min(self.opts.max_backoff, 1.0))
             self.check_patience()
 
-    def check_patience(self) -> None:
-        now = time.monotonic()
+    def start_patience(self, since: float) -> None:
+        """The learner is missed since ``since``: no wait or backoff runs past the patience."""
         if self.lost_since is None:
-            self.lost_since = now
-        elif self.opts.give_up_after and now - self.lost_since > self.opts.give_up_after:
+            self.lost_since = since
+            if self.opts.give_up_after:
+                self.client.give_up_at = since + self.opts.give_up_after
+
+    def found_learner(self) -> None:
+        self.lost_since = self.client.give_up_at = None
+
+    def check_patience(self) -> None:
+        """Give up once --give-up-after has passed since the learner was last heard."""
+        now = time.monotonic()
+        self.start_patience(min(now, self.client.last_send or now))
+        assert self.lost_since is not None
+        if self.opts.give_up_after and now - self.lost_since >= self.opts.give_up_after - 0.05:
             raise UserError(f"no learner at {self.opts.connect} for "
-                            f"{self.opts.give_up_after:.0f}s; giving up")
+                            f"{now - self.lost_since:.1f}s; giving up")
 
     def train(self) -> str:
         """Payloads until stop ('stop') or a new handshake is needed ('hello')."""
