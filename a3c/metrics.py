@@ -7,7 +7,10 @@ column per tag after wall_s, env_steps and updates.
 from __future__ import annotations
 
 import csv
+import errno
+import io
 import math
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -59,14 +62,55 @@ COLUMNS = (
 EPISODE_COLUMNS = ("wall_s", "env_steps", "return", "length", "worker")
 
 
-def _append_csv(path: Path, header: tuple[str, ...]) -> tuple[Any, Any]:
-    new = not path.exists()
-    f = open(path, "a", newline="")
-    writer = csv.writer(f)
-    if new:
-        writer.writerow(header)
-        f.flush()
-    return f, writer
+MAX_PENDING_ROWS = 100_000  # rows held while their file cannot be written (a full disk)
+
+
+class RowFile:
+    """A CSV file that only ever holds whole rows: rows are formatted in memory and appended
+    with one write of whole lines; a write the disk cuts short is undone (the file truncated
+    back) and its rows kept for the next flush, so a full disk loses no row and garbles none
+    (up to MAX_PENDING_ROWS held)."""
+
+    def __init__(self, path: Path, header: tuple[str, ...]):
+        self.path = path
+        self.fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        self.pending: list[str] = []
+        self.dropped = 0
+        if os.fstat(self.fd).st_size == 0:
+            self.add(header)
+            self.flush()
+
+    def add(self, row: list[Any] | tuple[Any, ...]) -> None:
+        buf = io.StringIO()
+        csv.writer(buf).writerow(row)
+        if len(self.pending) >= MAX_PENDING_ROWS:
+            self.pending.pop(0)
+            self.dropped += 1
+        self.pending.append(buf.getvalue())
+
+    def flush(self) -> None:
+        """Append the pending rows (OSError when the disk refuses them; they stay pending)."""
+        if not self.pending:
+            return
+        data = "".join(self.pending).encode()
+        size = os.fstat(self.fd).st_size
+        try:
+            written = os.write(self.fd, data)
+            if written < len(data):
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        except OSError:
+            try:
+                os.ftruncate(self.fd, size)
+            except OSError:
+                pass
+            raise
+        self.pending.clear()
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        finally:
+            os.close(self.fd)
 
 
 class MetricsLogger:
@@ -85,10 +129,9 @@ class MetricsLogger:
         self._tb_retry_at = 0.0
         # a resumed run: TensorBoard hides the events past its checkpoint's env steps
         self._purge_step = purge_step
-        self._file, self._csv = _append_csv(self.folder / "metrics.csv",
-                                            ("wall_s", "env_steps", "updates", *COLUMNS))
-        self._episodes_file, self._episodes = _append_csv(self.folder / "episodes.csv",
-                                                          EPISODE_COLUMNS)
+        self._file = RowFile(self.folder / "metrics.csv",
+                             ("wall_s", "env_steps", "updates", *COLUMNS))
+        self._episodes = RowFile(self.folder / "episodes.csv", EPISODE_COLUMNS)
         self._last_flush = 0.0
         self._tb: Any = None
         if tensorboard:
@@ -143,21 +186,21 @@ class MetricsLogger:
                 tracked[tag] = v
         if self.tracker is not None:
             self.tracker.log(tracked, env_steps)
-        self._csv.writerow([f"{wall_s:.3f}", env_steps, updates, *cells])
-        self._file.flush()
-        self._episodes_file.flush()
+        self._file.add([f"{wall_s:.3f}", env_steps, updates, *cells])
         for tag, v in tracked.items():
             self._scalar(tag, v, env_steps)
+        self._episodes.flush()  # episodes first: a metrics row never runs ahead of them
+        self._file.flush()
 
     def episode(self, wall_s: float, env_steps: int, ret: float, length: int,
                 worker: str) -> None:
         """One finished training episode: a row of episodes.csv and TensorBoard scalars."""
-        self._episodes.writerow([f"{wall_s:.3f}", env_steps, f"{ret:.6g}", length, worker])
-        if wall_s - self._last_flush >= 1.0:
-            self._episodes_file.flush()
-            self._last_flush = wall_s
+        self._episodes.add([f"{wall_s:.3f}", env_steps, f"{ret:.6g}", length, worker])
         self._scalar("charts/episode_return", ret, env_steps)
         self._scalar("charts/episode_length", length, env_steps)
+        if wall_s - self._last_flush >= 1.0:
+            self._last_flush = wall_s
+            self._episodes.flush()
 
     def close(self) -> None:
         if self._tb is not None:
@@ -165,5 +208,7 @@ class MetricsLogger:
                 self._tb.close()
             except OSError as e:
                 self._tb_failed(e)
-        self._file.close()
-        self._episodes_file.close()
+        try:
+            self._episodes.close()
+        finally:
+            self._file.close()

@@ -18,6 +18,7 @@ import torch
 import zmq
 
 from a3c.algorithms import algorithm, load
+from a3c.checkpoint import INDEX, checkpoint_files
 from a3c.config import LearnerOptions, TrainConfig
 from a3c.errors import UserError
 from a3c.evaluate import evaluate_episodes
@@ -26,7 +27,7 @@ from a3c.metrics import MetricsLogger
 from a3c.models import build_model, configure_torch, signature_extra
 from a3c.params import model_signature
 from a3c.resolve import Resolved
-from a3c.runs import RunDir, RunLock, atomic_write, default_run_dir
+from a3c.runs import RunDir, RunLock, atomic_write, default_run_dir, trim_rows
 from a3c.settings import nested, target_value
 from a3c.tracking import WandbTracker
 from a3c.transport import bind_router, is_loopback
@@ -76,7 +77,13 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
             raise UserError(f"--resume {folder.path}: no such run folder")
         lock = RunLock.acquire(folder.path, log)
         try:
-            restored = restore(folder, rule, signature, log)
+            if checkpoint_files(folder.checkpoints) or (folder.checkpoints / INDEX).exists():
+                restored = restore(folder, rule, signature, log)
+            else:  # killed (or requeued) before its first checkpoint: nothing to lose
+                log(f"no checkpoint in {folder.checkpoints} yet: starting the run from the "
+                    "beginning in the same folder")
+                for rows in (folder.metrics, folder.episodes):
+                    trim_rows(rows, -1)
         except BaseException:
             lock.release()
             raise
@@ -113,7 +120,7 @@ def _bind_and_serve(cfg: TrainConfig, opts: LearnerOptions, folder: RunDir, rule
         if lock is None:
             lock = RunLock.acquire(folder.path, log)
         resolved = Resolved(cfg, dataclasses.replace(opts, run_dir=str(folder.path)))
-        if restored is None:
+        if restored is None and not opts.resume:
             folder.create(resolved.yaml())
         else:
             atomic_write(folder.config, resolved.yaml().encode())
@@ -152,7 +159,7 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
     reason = server.serve()
     reporter.state = "stopping"
     reporter.write_metrics(time.monotonic())
-    ckpt = run.checkpoint() if reason != "checkpoint_failed" else None
+    ckpt = run.final_checkpoint() if reason != "checkpoint_failed" else None
     c = run.counters
     newest = ckpt or run.last_good()
     log(f"stopped ({reason}) after {c.env_steps:,} env steps, {c.updates:,} updates, "

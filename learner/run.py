@@ -173,6 +173,17 @@ class LearnerRun:
         self.failed_in_a_row = 0
         return path
 
+    def final_checkpoint(self, attempts: int = 10, pause: float = 1.0) -> Path | None:
+        """The last checkpoint of a run, retried ``attempts`` times ``pause`` seconds apart
+        when the write fails (a disk full for a moment must not cost the run its end)."""
+        for attempt in range(attempts):
+            if attempt:
+                time.sleep(pause)
+            path = self.checkpoint()
+            if path is not None:
+                return path
+        return None
+
     def last_good(self) -> Path | None:
         """The newest checkpoint the index names (the one a resume would load)."""
         return latest_checkpoint(self.folder.checkpoints)
@@ -209,10 +220,15 @@ class LearnerRun:
                      "env_steps": ev.env_steps, "version": ev.version, "checkpoint": str(path)}
         return path
 
-    def write_summary(self, summary: dict[str, Any]) -> bool:
-        try:
-            write_json(self.folder.summary, summary)
-        except OSError as e:
-            self.write_failed("summary", e)
-            return False
-        return True
+    def write_summary(self, summary: dict[str, Any], attempts: int = 10,
+                      pause: float = 1.0) -> bool:
+        """summary.json, retried like the final checkpoint; False if it could not be written."""
+        for attempt in range(attempts):
+            if attempt:
+                time.sleep(pause)
+            try:
+                write_json(self.folder.summary, summary)
+                return True
+            except OSError as e:
+                self.write_failed("summary", e)
+        return False

@@ -7,7 +7,8 @@ what netem would do, for kernels without it (used by the simulated-cluster tests
 
 Each chunk read from one side is written to the other ``delay`` +- ``jitter`` ms later, in
 order. SIGUSR1 (or ``--cut-after`` seconds, once) closes every open connection, as a broken
-link would; clients may connect again. ``--stats`` writes connection and byte counts on exit.
+link would; clients may connect again. SIGUSR2 toggles a slow link: ``--slow-ms`` more delay
+on every chunk until the next SIGUSR2. ``--stats`` writes connection and byte counts on exit.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ class Proxy:
     def __init__(self, target: tuple[str, int], delay: float, jitter: float, seed: int):
         self.target = target
         self.delay, self.jitter = delay, jitter
+        self.extra = 0.0  # a slow spell's added delay (SIGUSR2)
         self.rng = random.Random(seed)
         self.writers: set[asyncio.StreamWriter] = set()
         self.stats = {"connections": 0, "cuts": 0, "bytes": 0}
@@ -51,7 +53,7 @@ class Proxy:
                     break
                 self.stats["bytes"] += len(data)
                 jitter = self.rng.uniform(-self.jitter, self.jitter) if self.jitter else 0.0
-                last = max(last, time.monotonic() + max(0.0, self.delay + jitter))
+                last = max(last, time.monotonic() + max(0.0, self.delay + self.extra + jitter))
                 queue.put_nowait((last, data))
         except (ConnectionError, OSError):
             pass
@@ -101,6 +103,8 @@ async def main() -> None:
     p.add_argument("--jitter-ms", type=float, default=0.0)
     p.add_argument("--cut-after", type=float, default=0.0,
                    help="cut every connection once, this many seconds after the first one")
+    p.add_argument("--slow-ms", type=float, default=300.0,
+                   help="delay added while slow (SIGUSR2 toggles)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--stats", default="")
     a = p.parse_args()
@@ -109,6 +113,11 @@ async def main() -> None:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     loop.add_signal_handler(signal.SIGUSR1, proxy.cut)
+
+    def toggle_slow() -> None:
+        proxy.extra = 0.0 if proxy.extra else a.slow_ms / 1000
+
+    loop.add_signal_handler(signal.SIGUSR2, toggle_slow)
     loop.add_signal_handler(signal.SIGTERM, stop.set)
     loop.add_signal_handler(signal.SIGINT, stop.set)
     print(f"proxy {a.listen[0]}:{a.listen[1]} -> {a.target[0]}:{a.target[1]}, delay "

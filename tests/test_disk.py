@@ -137,9 +137,9 @@ def test_a_full_tmpfs_for_a_while_loses_nothing_and_training_goes_on(small_disk)
     final = load_checkpoint(run_dir)
     assert final.payload["counters"]["env_steps"] == summary["env_steps"]
     assert not list((run_dir / "checkpoints").glob(".*.tmp"))  # no half-written files left
-    steps = [int(r.split(",")[1]) for r in (run_dir / "metrics.csv").read_text().splitlines()[1:]
-             if r.count(",") > 3]
-    assert steps == sorted(steps) and steps[-1] > full_at  # rows go on after the disk frees
+    for name in ("metrics.csv", "episodes.csv"):  # whole rows only, in order, going on after
+        steps = [int(r.split(",")[1]) for r in (run_dir / name).read_text().splitlines()[1:]]
+        assert steps == sorted(steps) and steps[-1] > full_at, name
     assert "Traceback" not in (run_dir / "logs" / "learner.log").read_text()
 
 
@@ -160,3 +160,26 @@ def test_a_disk_that_stays_full_stops_the_run_cleanly(small_disk):
     assert "Traceback" not in out
     newest = load_checkpoint(run_dir)
     assert newest.path.name in (good["file"], *[e["file"] for e in checkpoint_entries(run_dir)])
+
+
+def test_a_row_file_never_holds_a_broken_row_and_loses_none(tmp_path, monkeypatch):
+    import a3c.metrics as M
+
+    f = M.RowFile(tmp_path / "rows.csv", ("a", "b"))
+    f.add([1, 2])
+    f.flush()
+    real_write = M.os.write
+
+    def cut_short(fd, data):  # the disk takes half the bytes, then is full
+        return real_write(fd, data[: len(data) // 2])
+
+    monkeypatch.setattr(M.os, "write", cut_short)
+    f.add([3, 4])
+    f.add([5, 6])
+    with pytest.raises(OSError):
+        f.flush()
+    assert (tmp_path / "rows.csv").read_bytes() == b"a,b\r\n1,2\r\n"  # undone, not garbled
+    monkeypatch.setattr(M.os, "write", real_write)
+    f.add([7, 8])
+    f.close()
+    assert (tmp_path / "rows.csv").read_bytes() == b"a,b\r\n1,2\r\n3,4\r\n5,6\r\n7,8\r\n"
