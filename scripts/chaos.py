@@ -98,6 +98,8 @@ class Chaos:
         self.unrecovered: Counter[str] = Counter()
         self.lost: list[int] = []
         self.rates: list[float] = []  # updates/s seen before each learner kill
+        self.after_disk: list[bool] = []  # the kill came soon after a full-disk window
+        self.disk_freed = -1e9
         self.rounds: list[dict] = []
         self.forged = 0
         self.booked = False  # a forged count moved the learner's counters
@@ -180,6 +182,10 @@ class Chaos:
             index = read_json(self.run_dir / "checkpoints" / "index.json").get("checkpoints")
             saved = index[-1]["updates"] if index else 0
             self.lost.append(max(0, before.get("updates", 0) - saved))
+            # checkpoints that fell due while the disk was full are written only after it:
+            # a kill soon after loses that window too
+            self.after_disk.append(time.monotonic() - self.disk_freed
+                                   < 2 * self.a.checkpoint_every)
             baseline = saved
             self.start_learner(resume=True)
         elif kind == "proxy_cut":
@@ -199,6 +205,7 @@ class Chaos:
                 assert e.errno == errno.ENOSPC, e
             time.sleep(3.0)
             filler.unlink()
+            self.disk_freed = time.monotonic()
         elif kind == "hostile":
             self.hostile()
         self.wait_healthy(kind, time.monotonic(), baseline)
@@ -316,6 +323,15 @@ class Chaos:
                   f"max {max(self.lost)} (--checkpoint-every {a.checkpoint_every:g} s at "
                   f"~{rate:.0f} updates/s allows up to ~{rate * a.checkpoint_every:.0f}, plus "
                   "the status file's lag)")
+            plain = [n for n, d in zip(self.lost, self.after_disk, strict=True) if not d]
+            soon = [n for n, d in zip(self.lost, self.after_disk, strict=True) if d]
+            if plain:
+                print(f"  {len(plain)} kills with the disk writable: median "
+                      f"{statistics.median(plain):.0f}, max {max(plain)}")
+            if soon:
+                print(f"  {len(soon)} kills within {2 * a.checkpoint_every:g} s after a full-disk "
+                      f"window (its checkpoints written late): median "
+                      f"{statistics.median(soon):.0f}, max {max(soon)}")
         solved = sum(r["solved"] for r in self.rounds)
         mono = sum(r["monotonic"] for r in self.rounds)
         print(f"rounds: {solved} of {len(self.rounds)} reached the target ({a.target:g}); "

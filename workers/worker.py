@@ -302,7 +302,9 @@ class Worker:
             return self.on_reply(answer)
         elif reply.kind == ERROR:
             self.log(f"learner rejected our message: {reply.body.get('detail', reply.body)}")
-            if reply.body.get("reason") in ("unknown_worker", "run_id"):
+            # not (or no longer) known under this connection: say hello again (after a
+            # pause, when the learner refused it: a name still live, or hellos paced)
+            if reply.body.get("reason") in ("unknown_worker", "run_id", "identity", "busy"):
                 return "hello"
         return None
 
