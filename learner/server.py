@@ -89,6 +89,7 @@ class LearnerServer:
         self.hello_tokens, self.hello_refill = HELLO_BURST, time.monotonic()
         self.handshake_logged = 0.0
         self.peer: tuple[str | None, int | None] = (None, None)  # of the message in hand
+        self.curve = bool(sock.getsockopt(zmq.CURVE_SERVER))  # senders carry a ZAP User-Id
 
     def close(self) -> None:
         """Stop the socket monitor (before the socket and its context close)."""
@@ -145,7 +146,7 @@ class LearnerServer:
     def handle(self, frames: list[zmq.Frame]) -> None:
         """Decode, validate and dispatch one message; never raises on bad input."""
         identity = frames[0].bytes
-        self.peer = _peer(frames)
+        self.peer = _peer(frames, self.curve)
         try:
             msg = decode(frames[1:], max_bytes=self.max_bytes)
             self.reporter.interval.bytes_in += msg.nbytes
@@ -408,13 +409,15 @@ class LearnerServer:
                                                 body={"reason": reason}))
 
 
-def _peer(frames: list[zmq.Frame]) -> tuple[str | None, int | None]:
+def _peer(frames: list[zmq.Frame], curve: bool) -> tuple[str | None, int | None]:
     """The sender's CURVE key (ZAP User-Id; None without CURVE) and socket descriptor."""
-    try:
-        value = frames[-1].get("User-Id")
-        user_id = value if isinstance(value, str) and value else None
-    except zmq.ZMQError:
-        user_id = None
+    user_id = None
+    if curve:
+        try:
+            value = frames[-1].get("User-Id")
+            user_id = value if isinstance(value, str) and value else None
+        except zmq.ZMQError:
+            pass
     fd: int | None
     try:
         fd = int(frames[-1].get(zmq.SRCFD))

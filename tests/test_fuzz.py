@@ -254,7 +254,8 @@ def test_flood_keeps_memory_bounded(live):
             if sent % 200 == 0:
                 peak = max(peak, rss_mb(live.learner.pid))
         deadline = time.monotonic() + 60
-        while live.status().get("rejected", {}).get("shape", 0) < SENT["shape"] + 3000 - 200:
+        # all of it, before the flooder hangs up (what is in flight when it does is dropped)
+        while live.status().get("rejected", {}).get("shape", 0) < SENT["shape"] + 3000 - 16:
             assert time.monotonic() < deadline, "flood not processed"
             time.sleep(0.1)
             peak = max(peak, rss_mb(live.learner.pid))
