@@ -101,6 +101,11 @@ def _entries(folder: Path) -> list[dict[str, Any]]:
     return _read_index(folder) or []
 
 
+def has_checkpoints(folder: Path) -> bool:
+    """Whether a checkpoints folder holds anything a resume would read."""
+    return bool(checkpoint_files(folder)) or (Path(folder) / INDEX).exists()
+
+
 def checkpoint_files(folder: Path) -> list[Path]:
     """The ckpt-<updates>.pt files of a folder, oldest first."""
     found = [(int(m.group(1)), f) for f in Path(folder).glob("ckpt-*.pt")
@@ -121,9 +126,10 @@ def rebuild_index(folder: Path, say: Any) -> list[dict[str, Any]]:
     entries, unusable = [], []
     for f in checkpoint_files(folder):
         try:
-            _load_file(f, None)
-            entries.append(_entry(f, f.read_bytes()))
-        except (Unusable, OSError) as err:
+            data = _read(f)
+            _load_bytes(data, None)
+            entries.append(_entry(f, data))
+        except Unusable as err:
             unusable.append(f"{f.name} ({err})")
     if entries or unusable:
         write_json(folder / INDEX, {"checkpoints": entries})
@@ -154,14 +160,15 @@ def tidy(folder: Path, say: Any) -> None:
     for f in checkpoint_files(folder):
         if f.name in known:
             continue
-        m = CKPT_NAME.fullmatch(f.name)
-        usable = True
         try:
-            _load_file(f, None)
+            data = _read(f)
+            _load_bytes(data, None)
+            entry: dict[str, Any] | None = _entry(f, data)
         except Unusable:
-            usable = False
-        if usable and m and int(m.group(1)) > newest:
-            adopted.append(_entry(f, f.read_bytes()))
+            entry = None
+        usable = entry is not None
+        if entry is not None and entry["updates"] > newest:
+            adopted.append(entry)
             say(f"indexed {f.name}, a complete checkpoint whose index update a crash lost")
         else:
             f.unlink(missing_ok=True)
@@ -178,11 +185,19 @@ class Unusable(Exception):
     """A file that is no checkpoint to load; the message says what it is, in a few words."""
 
 
-def _load_file(path: Path, sha256: str | None) -> dict[str, Any]:
+def _read(path: Path) -> bytes:
     try:
-        data = path.read_bytes()
+        return path.read_bytes()
     except OSError as e:
         raise Unusable(f"unreadable ({e.strerror})") from None
+
+
+def _load_file(path: Path, sha256: str | None) -> dict[str, Any]:
+    return _load_bytes(_read(path), sha256)
+
+
+def _load_bytes(data: bytes, sha256: str | None) -> dict[str, Any]:
+    """The checkpoint in ``data``, verified (Unusable, saying what it is, otherwise)."""
     if sha256 is not None and hashlib.sha256(data).hexdigest() != sha256:
         raise Unusable(f"damaged: {len(data):,} bytes that do not match the checksum its "
                        "index holds (truncated or changed after it was written)")

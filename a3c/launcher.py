@@ -266,8 +266,7 @@ class Launcher:
         summary = read_json(self.run.summary) if fresh else None
         if not isinstance(summary, dict) and not self.listened:
             return self._failed_start(code)
-        errors = [line for line in _tail(self.learner.log_path, 40).splitlines()
-                  if line.startswith("error: ")]
+        errors = _error_lines(self.learner.log_path)
         if not isinstance(summary, dict):
             print(f"launch: the learner exited with {code} before finishing the run; "
                   f"its log ({self.learner.log_path}) ends:", file=sys.stderr)
@@ -289,13 +288,12 @@ class Launcher:
     def _failed_start(self, code: int | None) -> int:
         """The learner never served: say why in its own words, and leave no half-made run
         folder (one that this launch made and nothing wrote a run into)."""
-        log = _tail(self.learner.log_path, 40)
-        errors = [line for line in log.splitlines() if line.startswith("error: ")]
+        errors = _error_lines(self.learner.log_path)
         if errors:
             print(errors[-1], file=sys.stderr, flush=True)
         else:
             print(f"launch: the learner exited with {code} before it listened; its log "
-                  f"ends:\n{log}", file=sys.stderr, flush=True)
+                  f"ends:\n{_tail(self.learner.log_path, 40)}", file=sys.stderr, flush=True)
         if self.made_folder and not self.run.holds_run():
             shutil.rmtree(self.run.path, ignore_errors=True)
         return code if code else 1
@@ -339,6 +337,11 @@ def summary_text(s: dict[str, Any]) -> str:
               f"  checkpoint:  {s['checkpoint']}{final}",
               f"  TensorBoard: tensorboard --logdir {s['tensorboard_logdir']}"]
     return "\n".join(lines)
+
+
+def _error_lines(path: Path) -> list[str]:
+    """The ``error:`` lines near the end of a process log (its one-line reasons)."""
+    return [line for line in _tail(path, 40).splitlines() if line.startswith("error: ")]
 
 
 def _tail(path: Path, lines: int = 15) -> str:

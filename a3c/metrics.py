@@ -12,6 +12,7 @@ import io
 import math
 import os
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -74,19 +75,18 @@ class RowFile:
     def __init__(self, path: Path, header: tuple[str, ...]):
         self.path = path
         self.fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
-        self.pending: list[str] = []
-        self.dropped = 0
+        self.pending: deque[str] = deque(maxlen=MAX_PENDING_ROWS)  # the oldest go first
+        self._buf = io.StringIO()
+        self._writer = csv.writer(self._buf)
         if os.fstat(self.fd).st_size == 0:
             self.add(header)
             self.flush()
 
     def add(self, row: list[Any] | tuple[Any, ...]) -> None:
-        buf = io.StringIO()
-        csv.writer(buf).writerow(row)
-        if len(self.pending) >= MAX_PENDING_ROWS:
-            self.pending.pop(0)
-            self.dropped += 1
-        self.pending.append(buf.getvalue())
+        self._buf.seek(0)
+        self._buf.truncate()
+        self._writer.writerow(row)
+        self.pending.append(self._buf.getvalue())
 
     def flush(self) -> None:
         """Append the pending rows (OSError when the disk refuses them; they stay pending)."""

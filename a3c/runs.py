@@ -139,20 +139,20 @@ class RunLock:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             os.close(fd)
-            raise UserError(f"run folder {folder} is in use by {_holder(folder / LOCK)}; "
+            raise UserError(f"run folder {folder} is in use by "
+                            f"{_holder(_read_lock(folder / LOCK) or {})}; "
                             "two learners would mix its checkpoints and metrics (stop that "
                             "one first, or resume a copy of the folder)") from None
         held = _read_lock(folder / LOCK)
         host = socket.gethostname()
         if held and held.get("host") not in (None, host):
-            age = time.time() - (folder / LOCK).stat().st_mtime
+            age = time.time() - os.fstat(fd).st_mtime
             if age < LOCK_FRESH_S:
                 os.close(fd)
-                raise UserError(f"run folder {folder} is in use by {_holder(folder / LOCK)} "
+                raise UserError(f"run folder {folder} is in use by {_holder(held)} "
                                 f"(its lock was refreshed {age:.0f}s ago)")
         if held:
-            log(f"took over the stale lock of {_holder(folder / LOCK)}, which is no longer "
-                "running")
+            log(f"took over the stale lock of {_holder(held)}, which is no longer running")
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps({"host": host, "pid": os.getpid(),
                                   "since": time.strftime("%Y-%m-%d %H:%M:%S")}).encode(), 0)
@@ -179,15 +179,12 @@ class RunLock:
 
 
 def _read_lock(path: Path) -> dict[str, Any] | None:
-    try:
-        data = json.loads(path.read_text() or "null")
-    except (OSError, ValueError):
-        return None
+    """The holder a lock file names (None when it is empty: released cleanly)."""
+    data = read_json(path)
     return data if isinstance(data, dict) else None
 
 
-def _holder(path: Path) -> str:
-    held = _read_lock(path) or {}
+def _holder(held: dict[str, Any]) -> str:
     return (f"the learner with pid {held.get('pid', '?')} on host {held.get('host', '?')} "
             f"(since {held.get('since', '?')})")
 
@@ -203,11 +200,10 @@ def trim_rows(path: Path, env_steps: int) -> int:
         return 0
     kept = [lines[0]]
     for line in lines[1:]:
-        cells = line.split(",", 2)
         if not line.endswith("\n"):
             continue  # a row a crash cut short
         try:
-            if int(float(cells[1])) > env_steps:
+            if int(float(line.split(",", 2)[1])) > env_steps:
                 continue
         except (IndexError, ValueError):
             continue  # a row a crash cut short

@@ -18,7 +18,7 @@ import torch
 import zmq
 
 from a3c.algorithms import algorithm, load
-from a3c.checkpoint import INDEX, checkpoint_files
+from a3c.checkpoint import has_checkpoints
 from a3c.config import LearnerOptions, TrainConfig
 from a3c.errors import UserError
 from a3c.evaluate import evaluate_episodes
@@ -77,7 +77,7 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
             raise UserError(f"--resume {folder.path}: no such run folder")
         lock = RunLock.acquire(folder.path, log)
         try:
-            if checkpoint_files(folder.checkpoints) or (folder.checkpoints / INDEX).exists():
+            if has_checkpoints(folder.checkpoints):
                 restored = restore(folder, rule, signature, log)
             else:  # killed (or requeued) before its first checkpoint: nothing to lose
                 log(f"no checkpoint in {folder.checkpoints} yet: starting the run from the "

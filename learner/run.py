@@ -173,16 +173,10 @@ class LearnerRun:
         self.failed_in_a_row = 0
         return path
 
-    def final_checkpoint(self, attempts: int = 10, pause: float = 1.0) -> Path | None:
-        """The last checkpoint of a run, retried ``attempts`` times ``pause`` seconds apart
-        when the write fails (a disk full for a moment must not cost the run its end)."""
-        for attempt in range(attempts):
-            if attempt:
-                time.sleep(pause)
-            path = self.checkpoint()
-            if path is not None:
-                return path
-        return None
+    def final_checkpoint(self) -> Path | None:
+        """The last checkpoint of a run, retried (a disk full for a moment must not cost the
+        run its end)."""
+        return _retried(self.checkpoint)
 
     def last_good(self) -> Path | None:
         """The newest checkpoint the index names (the one a resume would load)."""
@@ -220,15 +214,29 @@ class LearnerRun:
                      "env_steps": ev.env_steps, "version": ev.version, "checkpoint": str(path)}
         return path
 
-    def write_summary(self, summary: dict[str, Any], attempts: int = 10,
-                      pause: float = 1.0) -> bool:
+    def write_summary(self, summary: dict[str, Any]) -> bool:
         """summary.json, retried like the final checkpoint; False if it could not be written."""
-        for attempt in range(attempts):
-            if attempt:
-                time.sleep(pause)
+
+        def write() -> Path | None:
             try:
                 write_json(self.folder.summary, summary)
-                return True
+                return self.folder.summary
             except OSError as e:
                 self.write_failed("summary", e)
-        return False
+                return None
+
+        return _retried(write) is not None
+
+
+FINAL_ATTEMPTS, FINAL_PAUSE_S = 10, 1.0  # the end of a run waits up to 10 s for disk space
+
+
+def _retried(write: Callable[[], Path | None]) -> Path | None:
+    """``write()`` until it gives a path, FINAL_ATTEMPTS times FINAL_PAUSE_S apart."""
+    for attempt in range(FINAL_ATTEMPTS):
+        if attempt:
+            time.sleep(FINAL_PAUSE_S)
+        path = write()
+        if path is not None:
+            return path
+    return None

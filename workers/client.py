@@ -59,12 +59,10 @@ class LearnerClient:
         self.auth_failures = 0
         self.wire_dtype = "float32"  # the run's --wire-dtype, from the welcome
         self.give_up_at: float | None = None  # no wait or backoff runs past this
-        self.routing_id = b""
         self._connect()
 
     def _connect(self) -> None:
-        self.routing_id = routing_id(self.identity)
-        self.sock = connect_dealer(self.ctx, self.address, self.routing_id,
+        self.sock = connect_dealer(self.ctx, self.address, routing_id(self.identity),
                                    max_bytes=self.max_bytes, curve=self.curve)
         self.monitor = self.sock.get_monitor_socket(MONITORED)
         self.poller = zmq.Poller()
