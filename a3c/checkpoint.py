@@ -43,7 +43,8 @@ def content_digest(payload: Any) -> str:
         if isinstance(x, torch.Tensor):
             t = x.detach().cpu().contiguous()
             h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
-            h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+            # a 0-d tensor (a count) is viewed as one element: its bytes, as any other's
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
         elif isinstance(x, dict):
             h.update(b"D%d" % len(x))
             for k in sorted(x, key=repr):

@@ -21,6 +21,7 @@ OPTIMIZERS = ("rmsprop", "adam")
 WIRE_DTYPES = ("float32", "float16", "bfloat16")
 CNN_KINDS = ("auto", "a3c", "nature", "minatar")
 PIXEL_NORMS = ("scale", "frame")
+ACTIVATIONS = ("tanh", "relu")
 
 
 def opt(default: Any, help: str, **meta: Any) -> Any:
@@ -93,6 +94,20 @@ class ModelConfig:
     lstm: bool = opt(False, "add an LSTM core between the encoder and the heads (the presets "
                      "turn it on for pixel envs)")
     lstm_size: int = opt(128, "LSTM hidden size", minimum=1)
+    activation: str = opt("tanh", "activation of the MLP encoder's hidden layers",
+                          choices=ACTIVATIONS)
+    log_std_init: float = opt(0.0, "Box actions: initial log standard deviation of the "
+                              "Gaussian policy")
+    state_dependent_std: bool = opt(False, "Box actions: the Gaussian's log-std is an output of "
+                                    "the network (default: one learned parameter per action "
+                                    "dimension, as stable-baselines3)")
+    squash: bool = opt(False, "Box actions: a tanh-squashed Gaussian rescaled to the bounds "
+                       "(default: a Gaussian whose samples are clipped to the bounds when sent "
+                       "to the env; the loss uses the unclipped sample)")
+    norm_obs: bool = opt(False, "normalize vector observations by running mean and variance "
+                         "over every worker's samples, kept in the model and checkpoints")
+    norm_reward: bool = opt(False, "scale rewards by the running standard deviation of the "
+                            "discounted return, over every worker's samples (as VecNormalize)")
 
 
 @dataclass

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from a3c.models import Model
-from a3c.stepper import Stepper, sample_actions
+from a3c.stepper import Stepper
 from envs import make_vec_env
 
 MAX_EVAL_ENVS = 32
@@ -45,8 +45,8 @@ def evaluate_episodes(model: Model, spec: str, episodes: int, *, seed: int,
         counted = np.zeros(n, dtype=np.int64)
         out: list[tuple[float, int]] = []
         while (counted < quota).any():
-            logits, _, next_state = stepper.policy()
-            tr = stepper.advance(sample_actions(logits, greedy), next_state)
+            scores, _, next_state = stepper.policy()
+            tr = stepper.advance(stepper.act(scores, greedy), next_state)
             for i, ret, length in tr.episodes:
                 if counted[i] < quota[i]:
                     out.append((float(ret), int(length)))

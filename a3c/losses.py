@@ -88,18 +88,16 @@ def episode_returns(rewards: np.ndarray, dones: np.ndarray, gamma: float) -> np.
     return discounted_scan(rewards, gamma * (1.0 - dones))
 
 
-def actor_critic_loss(logits: torch.Tensor, values: torch.Tensor, actions: torch.Tensor,
+def actor_critic_loss(logp: torch.Tensor, entropy: torch.Tensor, values: torch.Tensor,
                       advantages: torch.Tensor, returns: torch.Tensor, mask: torch.Tensor,
                       value_coef: float, entropy_coef: float
                       ) -> tuple[torch.Tensor, dict[str, float]]:
     """policy + value_coef * value - entropy_coef * entropy, averaged over real transitions.
 
-    ``logits`` [B, A] and ``values`` [B] carry gradients; the rest are targets. The value term is
-    0.5 * (R - V)^2, the policy term -log pi(a|s) * A with A held fixed.
+    ``logp`` [B] (log pi(a|s) of the actions taken), ``entropy`` [B] and ``values`` [B] carry
+    gradients (an action head gives the first two, a3c.heads); the rest are targets. The value
+    term is 0.5 * (R - V)^2, the policy term -log pi(a|s) * A with A held fixed.
     """
-    logp_all = torch.log_softmax(logits, dim=-1)
-    logp = logp_all.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
-    entropy = -(logp_all.exp() * logp_all).sum(-1)
     count = mask.sum().clamp(min=1.0)
     policy_loss = -(logp * advantages.detach() * mask).sum() / count
     value_loss = 0.5 * ((returns.detach() - values).pow(2) * mask).sum() / count

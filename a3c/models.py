@@ -16,14 +16,17 @@ action values set ``greedy_only``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
-from a3c.config import CNN_KINDS, PIXEL_NORMS, TrainConfig
+from a3c.config import ACTIVATIONS, CNN_KINDS, PIXEL_NORMS, TrainConfig
 from a3c.errors import UserError
+from a3c.heads import HEAD_SPACES, ActionHead, head_kind, init_linear, make_head
+from a3c.normalize import RunningNorm
 
 State = tuple[torch.Tensor, torch.Tensor] | None
 
@@ -39,12 +42,6 @@ def configure_torch() -> None:
     torch.set_flush_denormal(True)
 
 
-def _init(layer: nn.Linear, gain: float) -> nn.Linear:
-    nn.init.orthogonal_(layer.weight, gain)
-    nn.init.zeros_(layer.bias)
-    return layer
-
-
 class Encoder(nn.Module):
     """Observations to a feature vector of ``out_dim`` values."""
 
@@ -58,7 +55,7 @@ class MLPEncoder(Encoder):
         super().__init__()
         layers: list[nn.Module] = []
         for h in hidden:
-            layers += [_init(nn.Linear(in_dim, h), math.sqrt(2)), activation()]
+            layers += [init_linear(nn.Linear(in_dim, h), math.sqrt(2)), activation()]
             in_dim = h
         self.net = nn.Sequential(*layers)
         self.out_dim = in_dim
@@ -126,7 +123,7 @@ class CNNEncoder(Encoder):
         self.convs = nn.Sequential(*layers, nn.Flatten())
         with torch.no_grad():
             n_flat = self.convs(torch.zeros(1, *shape)).shape[1]
-        self.fc = nn.Sequential(_init(nn.Linear(n_flat, fc), math.sqrt(2)), nn.ReLU())
+        self.fc = nn.Sequential(init_linear(nn.Linear(n_flat, fc), math.sqrt(2)), nn.ReLU())
         self.scale = 1.0 / scale
         self.out_dim = fc
 
@@ -177,14 +174,25 @@ def make_encoder(obs_space: gym.Space, hidden: list[int],
                     "states and [C, H, W] images are supported)")
 
 
+def _greedy(scores: torch.Tensor, greedy: bool = True) -> np.ndarray:
+    return scores.argmax(-1).numpy()
+
+
+def _normalized(norm: RunningNorm | None, obs: torch.Tensor) -> torch.Tensor:
+    return obs if norm is None else norm(obs)
+
+
 class ActorCritic(nn.Module):
-    """Policy and value over an encoder and an optional LSTM core."""
+    """Policy and value over an encoder and an optional LSTM core; the policy is an action
+    head (a3c.heads) chosen by the action space. With ``norm`` the observations are
+    normalized by its running statistics first (a3c.normalize)."""
 
     greedy_only = False
 
-    def __init__(self, encoder: Encoder, n_actions: int, lstm_size: int = 0,
-                 value_encoder: Encoder | None = None):
+    def __init__(self, encoder: Encoder, head: Callable[[int], ActionHead], lstm_size: int = 0,
+                 value_encoder: Encoder | None = None, norm: RunningNorm | None = None):
         super().__init__()
+        self.norm = norm
         if value_encoder is not None and lstm_size:
             raise UserError("a separate value network (--no-shared-encoder) has no LSTM "
                             "variant here; drop --lstm or share the encoder")
@@ -197,8 +205,8 @@ class ActorCritic(nn.Module):
             nn.init.zeros_(self.core.bias_ih)
             nn.init.zeros_(self.core.bias_hh)
             features = lstm_size
-        self.policy = _init(nn.Linear(features, n_actions), 0.01)
-        self.value = _init(nn.Linear(features, 1), 1.0)
+        self.policy = head(features)
+        self.value = init_linear(nn.Linear(features, 1), 1.0)
 
     @property
     def recurrent(self) -> bool:
@@ -217,14 +225,24 @@ class ActorCritic(nn.Module):
         return torch.zeros(n, h), torch.zeros(n, h)
 
     def step(self, obs: torch.Tensor, state: State) -> tuple[torch.Tensor, torch.Tensor, State]:
-        """One time step for a batch of envs: logits [N, A], value [N], next state."""
+        """One time step for a batch of envs: scores [N, P] (the head's distribution
+        parameters: logits for discrete actions), value [N], next state."""
+        obs = _normalized(self.norm, obs)
         x = self.encoder(obs)
         if self.core is not None:
             assert state is not None
             h, c = self.core(x, state)
             x, state = h, (h, c)
         v = x if self.value_encoder is None else self.value_encoder(obs)
-        return self.policy(x), self.value(v).squeeze(-1), state
+        return self.policy.scores(x), self.value(v).squeeze(-1), state
+
+    def act(self, scores: torch.Tensor, greedy: bool = False) -> np.ndarray:
+        """Actions as stored [N, *action_shape]: sampled, or the mode when ``greedy``."""
+        return self.policy.sample(scores, greedy).numpy()
+
+    def to_env(self, actions: np.ndarray) -> np.ndarray:
+        """What the env is given for stored actions (clipped, squashed, offset)."""
+        return self.policy.to_env(actions)
 
     def unroll(self, obs: torch.Tensor, state: State,
                keep: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -237,7 +255,8 @@ class ActorCritic(nn.Module):
         if self.core is None:
             logits, value, _ = self.step(obs.reshape(t_len * n, *obs.shape[2:]), None)
             return logits.reshape(t_len, n, -1), value.reshape(t_len, n)
-        x = self.encoder(obs.reshape(t_len * n, *obs.shape[2:])).reshape(t_len, n, -1)
+        flat = _normalized(self.norm, obs.reshape(t_len * n, *obs.shape[2:]))
+        x = self.encoder(flat).reshape(t_len, n, -1)
         assert state is not None
         h, c = state
         outs = []
@@ -247,7 +266,7 @@ class ActorCritic(nn.Module):
             k = keep[t].unsqueeze(-1)
             h, c = h * k, c * k
         y = torch.stack(outs).reshape(t_len * n, -1)
-        return (self.policy(y).reshape(t_len, n, -1), self.value(y).reshape(t_len, n))
+        return (self.policy.scores(y).reshape(t_len, n, -1), self.value(y).reshape(t_len, n))
 
 
 class QNetwork(nn.Module):
@@ -255,16 +274,19 @@ class QNetwork(nn.Module):
 
     greedy_only = True
     recurrent = False
+    act = staticmethod(_greedy)
 
-    def __init__(self, encoder: Encoder, n_actions: int, dueling: bool = False):
+    def __init__(self, encoder: Encoder, n_actions: int, dueling: bool = False,
+                 norm: RunningNorm | None = None):
         super().__init__()
+        self.norm = norm
         self.encoder = encoder
         self.dueling = dueling
-        self.head = _init(nn.Linear(encoder.out_dim, n_actions), 1.0)
-        self.state_value = _init(nn.Linear(encoder.out_dim, 1), 1.0) if dueling else None
+        self.head = init_linear(nn.Linear(encoder.out_dim, n_actions), 1.0)
+        self.state_value = init_linear(nn.Linear(encoder.out_dim, 1), 1.0) if dueling else None
 
     def q_values(self, obs: torch.Tensor) -> torch.Tensor:
-        x = self.encoder(obs)
+        x = self.encoder(_normalized(self.norm, obs))
         q = self.head(x)
         if self.state_value is not None:
             q = self.state_value(x) + q - q.mean(-1, keepdim=True)
@@ -272,6 +294,9 @@ class QNetwork(nn.Module):
 
     def initial_state(self, n: int) -> State:
         return None
+
+    def to_env(self, actions: np.ndarray) -> np.ndarray:
+        return actions
 
     def step(self, obs: torch.Tensor, state: State) -> tuple[torch.Tensor, torch.Tensor, State]:
         q = self.q_values(obs)
@@ -283,6 +308,8 @@ class QTable(nn.Module):
 
     greedy_only = True
     recurrent = False
+    norm = None
+    act = staticmethod(_greedy)
 
     def __init__(self, n_states: int, n_actions: int):
         super().__init__()
@@ -290,6 +317,9 @@ class QTable(nn.Module):
 
     def initial_state(self, n: int) -> State:
         return None
+
+    def to_env(self, actions: np.ndarray) -> np.ndarray:
+        return actions
 
     def step(self, obs: torch.Tensor, state: State) -> tuple[torch.Tensor, torch.Tensor, State]:
         q = self.table[obs.reshape(-1).long()]
@@ -299,20 +329,50 @@ class QTable(nn.Module):
 Model = ActorCritic | QNetwork | QTable
 
 
+ACTIVATION_LAYERS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
+assert set(ACTIVATIONS) == set(ACTIVATION_LAYERS), "a3c.config.ACTIVATIONS names these"
+
+
+def _activation(name: str) -> type[nn.Module]:
+    return ACTIVATION_LAYERS[name]
+
+
+def running_norm(cfg: TrainConfig, obs_space: gym.Space) -> RunningNorm | None:
+    """The model's normalization statistics, where --norm-obs or --norm-reward asks."""
+    m = cfg.model
+    if not (m.norm_obs or m.norm_reward):
+        return None
+    if m.norm_obs and not (isinstance(obs_space, gym.spaces.Box) and not is_image(obs_space)):
+        raise UserError(f"--norm-obs normalizes vector observations, not {obs_space} (pixels "
+                        "are scaled inside the model; see --pixel-norm)")
+    return RunningNorm(tuple(obs_space.shape or ()), m.norm_obs, m.norm_reward)
+
+
 def actor_critic(obs_space: gym.Space, action_space: gym.Space, *, hidden: list[int],
-                 lstm: bool, lstm_size: int, cnn: str = "auto",
-                 shared_encoder: bool = True, pixel_norm: str = "scale") -> ActorCritic:
+                 lstm: bool, lstm_size: int, cnn: str = "auto", shared_encoder: bool = True,
+                 pixel_norm: str = "scale", activation: str = "tanh",
+                 state_dependent_std: bool = False, squash: bool = False,
+                 log_std_init: float = 0.0, norm: RunningNorm | None = None) -> ActorCritic:
     """The actor-critic for these spaces."""
-    value_encoder = None if shared_encoder else make_encoder(obs_space, hidden, cnn=cnn,
-                                                              pixel_norm=pixel_norm)
-    return ActorCritic(make_encoder(obs_space, hidden, cnn=cnn, pixel_norm=pixel_norm),
-                       _n_actions(action_space),
-                       lstm_size if lstm else 0, value_encoder)
+    act = _activation(activation)
+    value_encoder = None if shared_encoder else make_encoder(obs_space, hidden, act, cnn,
+                                                              pixel_norm)
+
+    def head(features: int) -> ActionHead:
+        return make_head(features, action_space, state_dependent_std=state_dependent_std,
+                         squash=squash, log_std_init=log_std_init)
+
+    return ActorCritic(make_encoder(obs_space, hidden, act, cnn, pixel_norm), head,
+                       lstm_size if lstm else 0, value_encoder, norm)
 
 
-def _n_actions(action_space: gym.Space) -> int:
+def _n_actions(algo: str, action_space: gym.Space) -> int:
     if not isinstance(action_space, gym.spaces.Discrete):
-        raise UserError(f"action space {action_space} is not supported (Discrete actions only)")
+        from a3c.algorithms import ALGORITHMS
+
+        takers = [a.name for a in ALGORITHMS.values() if a.model.endswith(":actor_critic_model")]
+        raise UserError(f"{algo} needs a Discrete action space, not {action_space}; "
+                        f"{', '.join(takers)} also take {HEAD_SPACES} actions")
     return int(action_space.n)
 
 
@@ -324,7 +384,9 @@ def actor_critic_model(cfg: TrainConfig, obs_space: gym.Space,
     m = cfg.model
     return actor_critic(obs_space, action_space, hidden=m.hidden, lstm=m.lstm,
                         lstm_size=m.lstm_size, cnn=m.cnn, shared_encoder=m.shared_encoder,
-                        pixel_norm=m.pixel_norm)
+                        pixel_norm=m.pixel_norm, activation=m.activation,
+                        state_dependent_std=m.state_dependent_std, squash=m.squash,
+                        log_std_init=m.log_std_init, norm=running_norm(cfg, obs_space))
 
 
 def q_network_model(cfg: TrainConfig, obs_space: gym.Space, action_space: gym.Space) -> QNetwork:
@@ -333,14 +395,15 @@ def q_network_model(cfg: TrainConfig, obs_space: gym.Space, action_space: gym.Sp
     if m.lstm:
         raise UserError(f"{cfg.algo} has no recurrent variant here; drop --lstm")
     return QNetwork(make_encoder(obs_space, m.hidden, nn.ReLU, m.cnn, m.pixel_norm),
-                    _n_actions(action_space), cfg.dqn.dueling)
+                    _n_actions(cfg.algo, action_space), cfg.dqn.dueling,
+                    running_norm(cfg, obs_space))
 
 
 def q_table_model(cfg: TrainConfig, obs_space: gym.Space, action_space: gym.Space) -> QTable:
     """A table of action values over discrete states (qlearn)."""
     if not isinstance(obs_space, gym.spaces.Discrete):
         raise UserError(f"{cfg.algo} needs a discrete observation space, not {obs_space}")
-    return QTable(int(obs_space.n), _n_actions(action_space))
+    return QTable(int(obs_space.n), _n_actions(cfg.algo, action_space))
 
 
 def build_model(cfg: TrainConfig, obs_space: gym.Space, action_space: gym.Space) -> Model:
@@ -354,5 +417,10 @@ def build_model(cfg: TrainConfig, obs_space: gym.Space, action_space: gym.Space)
 
 def signature_extra(cfg: TrainConfig, obs_space: gym.Space,
                     action_space: gym.Space) -> dict[str, str]:
-    """What besides parameter shapes names a model: the algorithm and the spaces."""
-    return {"algo": cfg.algo, "obs": str(obs_space), "act": str(action_space)}
+    """What besides parameter shapes names a model: the algorithm, the spaces and the action
+    head (a squashed and a plain Gaussian have the same parameters)."""
+    extra = {"algo": cfg.algo, "obs": str(obs_space), "act": str(action_space)}
+    if not isinstance(action_space, gym.spaces.Discrete):
+        extra["head"] = head_kind(action_space, state_dependent_std=cfg.model.state_dependent_std,
+                                  squash=cfg.model.squash)
+    return extra

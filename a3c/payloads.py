@@ -20,13 +20,47 @@ ROLLOUT_STEP_FIELDS = ("actions", "logp", "values", "rewards", "terminated", "do
 TRANSITION_FIELDS = ("rewards", "terminated", "dones", "mask")
 
 
+# the largest magnitude a continuous action may have on the wire: a Gaussian sample is near
+# its mean, and anything this far out is a forgery or a diverged policy
+MAX_ABS_ACTION = 1e6
+
+
+@dataclass(frozen=True)
+class ActionSpec:
+    """How one env's stored actions travel (a3c.heads makes one per head): their shape per
+    env, their dtype, and for integer actions the exclusive upper bound of each component."""
+
+    shape: tuple[int, ...] = ()
+    dtype: str = "int64"
+    high: np.ndarray | None = None  # int actions: each in [0, high); None: float, finite
+
+    def check(self, actions: np.ndarray) -> None:
+        """ProtocolError unless every action is in range (shapes are checked by ``require``)."""
+        if not actions.size:
+            return
+        if self.high is None:
+            if np.abs(actions).max() > MAX_ABS_ACTION:
+                raise ProtocolError("body", f"actions beyond +/-{MAX_ABS_ACTION:g}")
+        elif actions.min() < 0 or (actions >= self.high).any():
+            raise ProtocolError("body", f"actions outside [0, {_bounds(self.high)})")
+
+
+def _bounds(high: np.ndarray) -> str:
+    return str(int(high)) if high.ndim == 0 else str(high.tolist())
+
+
+def discrete_actions(n: int) -> ActionSpec:
+    """The spec of a Discrete(n) space's actions (dqn, qlearn)."""
+    return ActionSpec((), "int64", np.array(n))
+
+
 @dataclass(frozen=True)
 class RolloutSchema:
     """The shapes a rollout must have for one model and env."""
 
     obs_shape: tuple[int, ...]
     obs_dtype: str
-    n_actions: int
+    actions: ActionSpec
     lstm_size: int = 0  # > 0: the LSTM state at the chunk's start travels as h0, c0 [N, size]
     bootstrap_obs: bool = False  # the observation after the last step travels as last_obs
 
@@ -46,8 +80,9 @@ def check_rollout(msg: Message, schema: RolloutSchema) -> tuple[int, int]:
         raise ProtocolError("shape", "an empty rollout")
     shapes: dict[str, tuple[int, ...]] = {
         "obs": (t_len, n, *schema.obs_shape), "last_value": (n,),
-        **{k: (t_len, n) for k in ROLLOUT_STEP_FIELDS}}
-    dtypes = {"obs": schema.obs_dtype, "actions": "int64", "last_value": "float32",
+        **{k: (t_len, n) for k in ROLLOUT_STEP_FIELDS},
+        "actions": (t_len, n, *schema.actions.shape)}
+    dtypes = {"obs": schema.obs_dtype, "actions": schema.actions.dtype, "last_value": "float32",
               **{k: "float32" for k in ROLLOUT_STEP_FIELDS if k != "actions"}}
     if schema.lstm_size:
         shapes.update({"h0": (n, schema.lstm_size), "c0": (n, schema.lstm_size)})
@@ -57,23 +92,24 @@ def check_rollout(msg: Message, schema: RolloutSchema) -> tuple[int, int]:
         dtypes["last_obs"] = schema.obs_dtype
     require(msg, shapes, dtypes)
     _check_mask(msg.tensors["mask"])
-    _check_actions(msg.tensors["actions"], schema.n_actions)
+    schema.actions.check(msg.tensors["actions"])
     return t_len, n
 
 
 def check_transitions(msg: Message, obs_shape: tuple[int, ...], obs_dtype: str,
-                      n_actions: int) -> tuple[int, int]:
+                      actions_spec: ActionSpec) -> tuple[int, int]:
     """Raise ProtocolError unless ``msg`` is a transitions chunk; returns (T, N)."""
     actions = msg.tensors.get("actions")
-    if actions is None or actions.ndim != 2 or 0 in actions.shape:
-        raise ProtocolError("shape", "transitions need actions [T, N]")
-    t_len, n = actions.shape
+    if actions is None or actions.ndim < 2 or 0 in actions.shape[:2]:
+        raise ProtocolError("shape", "transitions need actions [T, N, ...]")
+    t_len, n = actions.shape[:2]
     require(msg, {"obs": (t_len + 1, n, *obs_shape), "first": (t_len + 1, n),
-                  "actions": (t_len, n), **{k: (t_len, n) for k in TRANSITION_FIELDS}},
-            {"obs": obs_dtype, "first": "bool", "actions": "int64",
+                  "actions": (t_len, n, *actions_spec.shape),
+                  **{k: (t_len, n) for k in TRANSITION_FIELDS}},
+            {"obs": obs_dtype, "first": "bool", "actions": actions_spec.dtype,
              **{k: "float32" for k in TRANSITION_FIELDS}})
     _check_mask(msg.tensors["mask"])
-    _check_actions(actions, n_actions)
+    actions_spec.check(actions)
     return t_len, n
 
 
@@ -81,7 +117,3 @@ def _check_mask(mask: np.ndarray) -> None:
     if not np.isin(mask, (0.0, 1.0)).all():
         raise ProtocolError("body", "mask must hold only 0 and 1")
 
-
-def _check_actions(actions: np.ndarray, n_actions: int) -> None:
-    if actions.size and (actions.min() < 0 or actions.max() >= n_actions):
-        raise ProtocolError("body", f"actions outside [0, {n_actions})")

@@ -102,7 +102,6 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
     import torch
 
     from a3c.evaluate import load_model
-    from a3c.stepper import sample_actions
     from envs import family, make_env
 
     if episodes < 1:
@@ -147,7 +146,8 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
             for _ in range(max_steps):
                 with torch.inference_mode():
                     scores, _, state = model.step(torch.as_tensor(np.asarray(obs)[None]), state)
-                action = int(sample_actions(scores, greedy)[0])
+                chosen = model.to_env(model.act(scores, greedy))[0]
+                action = chosen.item() if chosen.ndim == 0 else chosen
                 obs, reward, terminated, truncated, info = e.step(action)
                 ep.ret += float(reward)
                 ep.length += 1

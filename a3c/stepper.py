@@ -8,6 +8,11 @@ the value of the final observation, which bootstraps a truncated episode.
 
 LSTM state is kept through the reset step (so V(final observation) sees the episode's
 history) and zeroed after it, so the next episode starts from a zero state.
+
+Actions are stored as the model's head sampled them and given to the env through the model's
+``to_env`` (clipped to a Box's bounds, or squashed). With a ``NormDelta`` (a training worker
+under --norm-obs or --norm-reward) every observation is added to the worker's statistics and
+the rewards handed back are the normalized ones; episode returns stay the env's own.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import numpy as np
 import torch
 
 from a3c.models import Model, State
+from a3c.normalize import NormDelta
 
 
 @dataclass
@@ -36,11 +42,15 @@ class Transition:
 class Stepper:
     """A vector env, its current observations, per-env LSTM state and episode tallies."""
 
-    def __init__(self, venv: gym.vector.VectorEnv, model: Model, seed: int | None):
+    def __init__(self, venv: gym.vector.VectorEnv, model: Model, seed: int | None,
+                 norm: NormDelta | None = None):
         self.venv = venv
         self.model = model
+        self.norm = norm
         self.n = venv.num_envs
         self.obs, _ = venv.reset(seed=seed)
+        if norm is not None:
+            norm.observe(self.obs)
         self.state: State = model.initial_state(self.n)
         self.prev_done = np.zeros(self.n, dtype=bool)
         self.ep_return = np.zeros(self.n, dtype=np.float64)
@@ -56,12 +66,18 @@ class Stepper:
 
     @torch.inference_mode()
     def policy(self) -> tuple[torch.Tensor, torch.Tensor, State]:
-        """Logits [N, A], values [N] and next LSTM state for the current observations."""
+        """Scores [N, P] (logits, or a Gaussian's mean and log-std), values [N] and the next
+        LSTM state for the current observations."""
         return self.model.step(torch.from_numpy(np.asarray(self.obs)), self.state)
 
+    def act(self, scores: torch.Tensor, greedy: bool = False) -> np.ndarray:
+        """The model's actions for ``scores`` from ``policy``, as stored."""
+        return self.model.act(scores, greedy)
+
     def advance(self, actions: np.ndarray, next_state: State) -> Transition:
-        """Step every env with ``actions`` and carry the state produced by ``policy``."""
-        obs, reward, terminated, truncated, info = self.venv.step(actions)
+        """Step every env with ``actions`` (as stored) and carry the state produced by
+        ``policy``."""
+        obs, reward, terminated, truncated, info = self.venv.step(self.model.to_env(actions))
         valid = ~self.prev_done
         done = terminated | truncated
         reward = np.asarray(reward, dtype=np.float32)
@@ -88,19 +104,15 @@ class Stepper:
         self.state = next_state
         self.prev_done = done
         self.obs = obs
+        if self.norm is not None:
+            self.norm.observe(obs)
+            reward = self.norm.reward(reward, done, valid)
         return Transition(reward, np.asarray(terminated), done, valid, ended, episodes)
 
     def take_finished(self) -> list[tuple[float, int]]:
         """Episodes (return, length) finished since the last call."""
         out, self.finished = self.finished, []
         return out
-
-
-def sample_actions(logits: torch.Tensor, greedy: bool = False) -> np.ndarray:
-    """Actions from policy logits: sampled, or the argmax when ``greedy``."""
-    if greedy:
-        return logits.argmax(-1).numpy()
-    return torch.multinomial(torch.softmax(logits, -1), 1).squeeze(-1).numpy()
 
 
 def epsilon_greedy(q: torch.Tensor, eps: float, rng: np.random.Generator) -> np.ndarray:

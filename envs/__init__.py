@@ -4,6 +4,9 @@
 spec                      family                                      pip extra
 ========================  ==========================================  ============
 ``CartPole-v1``, ...      any registered gymnasium id, as it is       (none)
+``HalfCheetah-v5``, ...   MuJoCo robots, continuous actions           ``mujoco``
+``LunarLander-v3``, ...   Box2D: LunarLander(Continuous),             ``box2d``
+                          BipedalWalker, CarRacing (84x84 pixels)
 ``ALE/Pong-v5``,          Atari (ale-py), DeepMind preprocessing      ``atari``
 ``PongNoFrameskip-v4``
 ``MinAtar/Breakout-v1``   MinAtar, [C, 10, 10] uint8                  ``minatar``
@@ -49,7 +52,7 @@ from envs.families import FAMILIES, Family, family_for
 
 # isort: off
 # Each module registers its family; this order is that of `a3c envs`.
-from envs import registered, atari, minatar, doom, mario, retro, trading, custom  # noqa: F401
+from envs import registered, control, atari, minatar, doom, mario, retro, trading, custom  # noqa: F401,E501
 # isort: on
 
 __all__ = ["FAMILIES", "EnvInfo", "Family", "check_spec", "env_info", "family", "family_of",

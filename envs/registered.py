@@ -20,6 +20,8 @@ FAMILY = register_family(Family(
     native_vector=True, priority=100,
     reward_ranges={"CartPole-v0": (1.0, 1.0), "CartPole-v1": (1.0, 1.0),
                    "Acrobot-v1": (-1.0, 0.0), "MountainCar-v0": (-1.0, 0.0),
-                   "Pendulum-v1": (-16.2736044, 0.0), "FrozenLake-v1": (0.0, 1.0),
+                   "Pendulum-v1": (-16.2736044, 0.0),
+                   # the action (clipped to [-1, 1] before the env sees it) costs 0.1 a^2
+                   "MountainCarContinuous-v0": (-0.1, 100.0), "FrozenLake-v1": (0.0, 1.0),
                    "FrozenLake8x8-v1": (0.0, 1.0), "CliffWalking-v1": (-100.0, -1.0),
                    "Taxi-v3": (-10.0, 20.0)}))

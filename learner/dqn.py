@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from a3c.config import TrainConfig
 from a3c.losses import double_dqn_target, q_learning_update
 from a3c.models import Model, QNetwork
-from a3c.payloads import check_transitions
+from a3c.payloads import check_transitions, discrete_actions
 from a3c.protocol import Message, ProtocolError
 from envs import EnvInfo
 from learner.base import Outcome, Rule
@@ -63,7 +63,8 @@ class DQNRule(Rule):
         return self.published
 
     def check(self, msg: Message) -> None:
-        check_transitions(msg, self.wire_shape, self.obs_dtype, self.n_actions)
+        check_transitions(msg, self.wire_shape, self.obs_dtype,
+                          discrete_actions(self.n_actions))
 
     def submit(self, worker: bytes, msg: Message, progress: float,
                live: set[bytes]) -> Outcome:
@@ -145,7 +146,7 @@ class QLearnRule(Rule):
         return self.published
 
     def check(self, msg: Message) -> None:
-        check_transitions(msg, (), "int64", self.n_actions)
+        check_transitions(msg, (), "int64", discrete_actions(self.n_actions))
         obs = msg.tensors["obs"]
         if obs.min() < 0 or obs.max() >= self.n_states:
             raise ProtocolError("body", f"states outside [0, {self.n_states})")

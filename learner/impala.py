@@ -53,19 +53,21 @@ class ImpalaRule(Rule):
         keep = torch.cat([mask, torch.ones(1, n)])  # the state after the last step is unused
         state = (torch.from_numpy(ro["h0"]), torch.from_numpy(ro["c0"])) \
             if self.ac.recurrent else None
-        logits, values = self.ac.unroll(obs, state, keep)  # [T+1, N, A], [T+1, N]
-        logits = logits[:-1]
-        actions = torch.from_numpy(ro["actions"])
+        scores, values = self.ac.unroll(obs, state, keep)  # [T+1, N, P], [T+1, N]
+        head = self.ac.policy
+        scores = scores[:-1].reshape(t_len * n, -1)
+        actions = torch.from_numpy(ro["actions"]).reshape(t_len * n, *head.spec.shape)
+        logp = head.log_prob(scores, actions)
         with torch.no_grad():
-            logp = torch.log_softmax(logits, -1).gather(-1, actions[..., None]).squeeze(-1)
-            log_rhos = (logp - torch.from_numpy(ro["logp"])).numpy()
+            log_rhos = (logp.reshape(t_len, n) - torch.from_numpy(ro["logp"])).numpy()
             v = values.detach().numpy()
         vs, adv = vtrace(log_rhos, ro["rewards"], v[:-1], v[1:], ro["terminated"], ro["dones"],
                          cfg.gamma, cfg.vtrace.rho_bar, cfg.vtrace.c_bar)
         loss, stats = actor_critic_loss(
-            logits.reshape(t_len * n, -1), values[:-1].reshape(-1), actions.reshape(-1),
+            logp, head.entropy(scores), values[:-1].reshape(-1),
             torch.from_numpy(adv).reshape(-1), torch.from_numpy(vs).reshape(-1),
             mask.reshape(-1), cfg.ac.value_coef, cfg.ac.entropy_coef)
+        stats.update(head.describe(scores))
         self.flat.zero_grad()
         loss.backward()
         norm, _ = self.step(progress)

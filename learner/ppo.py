@@ -33,7 +33,7 @@ def rollout_schema(model: ActorCritic, env: EnvInfo, bootstrap_obs: bool = False
     """The rollouts an actor-critic's workers send for this env."""
     space = env.observation_space
     return RolloutSchema(tuple(space.shape or ()), np.dtype(space.dtype).name,
-                         model.policy.out_features, model.lstm_size, bootstrap_obs)
+                         model.policy.spec, model.lstm_size, bootstrap_obs)
 
 
 class PPORule(Rule):
@@ -136,9 +136,9 @@ class PPORule(Rule):
 
             logits, new_values, _ = self.ac.step(pick(t["obs"]), None)
         mask = pick(t["mask"])
-        logp_all = torch.log_softmax(logits, -1)
-        new_logp = logp_all.gather(-1, pick(t["actions"]).unsqueeze(-1)).squeeze(-1)
-        entropy = -(logp_all.exp() * logp_all).sum(-1)
+        head = self.ac.policy
+        new_logp = head.log_prob(logits, pick(t["actions"]))
+        entropy = head.entropy(logits)
         adv = pick(t["adv"])
         if ppo.norm_adv:
             adv = normalize_advantages(adv, mask)
@@ -150,4 +150,5 @@ class PPORule(Rule):
         loss.backward()
         norm, _ = self.step(progress)
         stats["grad_norm"] = norm
+        stats.update(head.describe(logits))
         return stats

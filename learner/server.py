@@ -42,6 +42,7 @@ from a3c.settings import nested
 from a3c.transport import name_of, recv, send
 from learner.base import Outcome
 from learner.evaluation import Evaluation, Evaluator
+from learner.normstats import NormStats
 from learner.reporting import Reporter
 from learner.roster import Roster, WorkerEntry
 from learner.run import LearnerRun
@@ -76,6 +77,7 @@ class LearnerServer:
         self.reporter = reporter
         self.evaluator = evaluator
         self.trust = trust
+        self.norms = NormStats(run.rule.model.norm, algo, run.cfg, run.rule.env)
         self.max_bytes = max_bytes
         self.log = log
         self.config_body = nested(run.cfg)  # sent in every welcome
@@ -245,11 +247,15 @@ class LearnerServer:
                                if now - t < HELLO_GAP_S}
 
     def on_payload(self, identity: bytes, entry: WorkerEntry, msg: Message) -> None:
-        """Gradients, a rollout or transitions: validated in full, then given to the rule."""
+        """Gradients, a rollout or transitions: validated in full, then given to the rule
+        (and its normalization statistics merged)."""
+        deltas = self.norms.take(msg)
         self.rule.check(msg)
         stats = parse_stats(msg.body)
         stats.steps = self.trust.steps(msg, stats)
+        self.norms.check_counts(deltas, msg, stats)
         self.trust.episodes(stats, stats.steps, entry.backing)
+        self.norms.merge(deltas)
         self.record(entry, stats)
         self.reporter.interval.add_losses(stats.losses)
         entry.state = "training"

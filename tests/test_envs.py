@@ -443,8 +443,13 @@ def test_episodic_life_ends_episodes_per_life_and_records_whole_games():
     venv.metadata = {**venv.metadata, "episode_stats": "info"}
 
     class Zero:
+        norm = None
+
         def initial_state(self, n):
             return None
+
+        def to_env(self, actions):
+            return actions
 
     stepper = Stepper(venv, Zero(), seed=0)  # type: ignore[arg-type]
     dones = 0

@@ -109,7 +109,7 @@ def test_rollout_bootstraps_from_final_observation_and_masks_reset_steps():
     venv = count_venv()
     model = actor_critic(venv.single_observation_space, ACT, hidden=[8], lstm=True, lstm_size=6)
     stepper = Stepper(venv, model, seed=0)
-    ro = RolloutCollector(stepper, 6).collect()
+    ro = RolloutCollector(stepper, model, 6).collect()
     # env 1 is truncated at step 3: the stored obs of step 4 is its final observation (4.5),
     # and next_values[3] is the value computed for it, carrying the episode's LSTM state.
     assert ro.dones[3, 1] == 1 and ro.terminated[3, 1] == 0
@@ -128,7 +128,7 @@ def test_a3c_gradient_is_the_gradient_of_the_loss():
     cfg = config(hidden=[8], t_max=5)
     model = actor_critic(venv.single_observation_space, ACT, hidden=[8], lstm=False, lstm_size=1)
     flat = FlatParams(model)
-    ro = RolloutCollector(Stepper(venv, model, seed=0), 5).collect()
+    ro = RolloutCollector(Stepper(venv, model, seed=0), model, 5).collect()
     tensors, stats = A3CGradients(model, flat, cfg).build(ro)
     assert set(stats) == {"policy_loss", "value_loss", "entropy"}
     grad = tensors["grad"].copy()
@@ -144,9 +144,9 @@ def test_a3c_gradient_is_the_gradient_of_the_loss():
 
         adv = gae(ro.rewards, ro.values, ro.next_values, ro.terminated, ro.dones, 0.99, 1.0)
         lg, v = model.unroll(torch.from_numpy(ro.obs), None, torch.from_numpy(ro.mask))
-        loss, _ = actor_critic_loss(lg.reshape(-1, 3), v.reshape(-1),
-                                    torch.from_numpy(ro.actions).reshape(-1),
-                                    torch.from_numpy(adv).reshape(-1),
+        lg, acts = lg.reshape(-1, 3), torch.from_numpy(ro.actions).reshape(-1)
+        loss, _ = actor_critic_loss(model.policy.log_prob(lg, acts), model.policy.entropy(lg),
+                                    v.reshape(-1), torch.from_numpy(adv).reshape(-1),
                                     torch.from_numpy(adv + ro.values).reshape(-1),
                                     torch.from_numpy(ro.mask).reshape(-1), 0.5, 0.01)
         return loss.item()

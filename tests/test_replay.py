@@ -46,6 +46,7 @@ class Flat(torch.nn.Module):
     """A stand-in Q network over any observation shape."""
 
     greedy_only = True
+    norm = None
 
     def __init__(self, n_in: int):
         super().__init__()
@@ -53,6 +54,9 @@ class Flat(torch.nn.Module):
 
     def initial_state(self, n):
         return None
+
+    def to_env(self, actions):
+        return actions
 
     def step(self, obs, state):
         q = self.lin(obs.reshape(obs.shape[0], -1).float())

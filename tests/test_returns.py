@@ -208,7 +208,9 @@ def test_actor_critic_loss_matches_numpy_and_ignores_masked_steps():
     mask = (rng.random(b) < 0.7).astype(np.float64)
     lt = torch.tensor(logits, requires_grad=True)
     vt = torch.tensor(values, requires_grad=True)
-    loss, stats = actor_critic_loss(lt, vt, torch.tensor(actions), torch.tensor(adv),
+    lp_t = torch.log_softmax(lt, -1)
+    loss, stats = actor_critic_loss(lp_t.gather(-1, torch.tensor(actions)[:, None]).squeeze(-1),
+                                    -(lp_t.exp() * lp_t).sum(-1), vt, torch.tensor(adv),
                                     torch.tensor(ret), torch.tensor(mask), 0.5, 0.01)
     logp_all = logits - np.log(np.exp(logits).sum(-1, keepdims=True))
     logp = logp_all[np.arange(b), actions]

@@ -27,12 +27,15 @@ class A3CGradients:
                   cfg.gamma, cfg.ac.gae_lambda)
         returns = adv + ro.values
         mask = torch.from_numpy(ro.mask)
-        logits, values = self.model.unroll(torch.from_numpy(ro.obs), ro.state0, mask)
+        scores, values = self.model.unroll(torch.from_numpy(ro.obs), ro.state0, mask)
+        head = self.model.policy
+        scores = scores.reshape(-1, scores.shape[-1])
+        actions = torch.from_numpy(ro.actions).reshape(-1, *head.spec.shape)
         loss, stats = actor_critic_loss(
-            logits.reshape(-1, logits.shape[-1]), values.reshape(-1),
-            torch.from_numpy(ro.actions).reshape(-1), torch.from_numpy(adv).reshape(-1),
-            torch.from_numpy(returns).reshape(-1), mask.reshape(-1),
-            cfg.ac.value_coef, cfg.ac.entropy_coef)
+            head.log_prob(scores, actions), head.entropy(scores), values.reshape(-1),
+            torch.from_numpy(adv).reshape(-1), torch.from_numpy(returns).reshape(-1),
+            mask.reshape(-1), cfg.ac.value_coef, cfg.ac.entropy_coef)
         self.flat.zero_grad()
         loss.backward()
+        stats.update(head.describe(scores))
         return {"grad": self.flat.grad_numpy()}, stats

@@ -56,8 +56,9 @@ class GradientAgent:
 
     def __init__(self, cfg: TrainConfig, stepper: Stepper, flat: FlatParams, slot: int,
                  seed: int):
-        self.collector = RolloutCollector(stepper, cfg.t_max)
-        self.builder = A3CGradients(actor_critic_of(stepper), flat, cfg)
+        model = actor_critic_of(stepper)
+        self.collector = RolloutCollector(stepper, model, cfg.t_max)
+        self.builder = A3CGradients(model, flat, cfg)
 
     def produce(self, tick: Tick) -> Payload:
         ro = self.collector.collect(tick)
@@ -75,10 +76,10 @@ class RolloutAgent:
 
     def __init__(self, cfg: TrainConfig, stepper: Stepper, flat: FlatParams, slot: int,
                  seed: int):
-        actor_critic_of(stepper)
         self.stepper = stepper
         self.bootstrap_obs = algorithm(cfg.algo).bootstrap_obs
-        self.collector = RolloutCollector(stepper, cfg.t_max, record_logp=True)
+        self.collector = RolloutCollector(stepper, actor_critic_of(stepper), cfg.t_max,
+                                          record_logp=True)
 
     def produce(self, tick: Tick) -> Payload:
         ro = self.collector.collect(tick)

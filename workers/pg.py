@@ -24,7 +24,7 @@ import torch
 from a3c.config import TrainConfig
 from a3c.losses import actor_critic_loss, episode_returns, normalize_advantages
 from a3c.params import FlatParams
-from a3c.stepper import Stepper, sample_actions
+from a3c.stepper import Stepper
 from workers.agents import Payload, Tick, actor_critic_of
 
 
@@ -55,8 +55,8 @@ class EpisodeAgent:
         s = self.stepper
         ended, steps = 0, 0
         while ended < self.batch:
-            logits, _, next_state = s.policy()
-            actions = sample_actions(logits)
+            scores, _, next_state = s.policy()
+            actions = s.act(scores)
             self.obs.append(np.array(s.obs))
             tr = s.advance(actions, next_state)
             self.actions.append(actions)
@@ -87,14 +87,17 @@ class EpisodeAgent:
         keep = torch.from_numpy(valid.astype(np.float32))
         n = obs.shape[1]
         state = self.model.initial_state(n)
-        logits, values = self.model.unroll(obs, state, keep)
+        scores, values = self.model.unroll(obs, state, keep)
         m = torch.from_numpy(mask.astype(np.float32)).reshape(-1)
         g = torch.from_numpy(returns).reshape(-1)
         values = values.reshape(-1)
         adv = g - values.detach() if cfg.pg.baseline else g
+        head = self.model.policy
+        scores = scores.reshape(t_len * n, -1)
+        actions = torch.from_numpy(np.stack(self.actions)).reshape(-1, *head.spec.shape)
         loss, stats = actor_critic_loss(
-            logits.reshape(t_len * n, -1), values, torch.from_numpy(np.stack(self.actions))
-            .reshape(-1), normalize_advantages(adv, m), g, m,
+            head.log_prob(scores, actions), head.entropy(scores), values,
+            normalize_advantages(adv, m), g, m,
             cfg.ac.value_coef if cfg.pg.baseline else 0.0, cfg.ac.entropy_coef)
         self.flat.zero_grad()
         loss.backward()

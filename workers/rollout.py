@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from a3c.models import State
-from a3c.stepper import Stepper, sample_actions
+from a3c.models import ActorCritic, State
+from a3c.stepper import Stepper
 
 
 @dataclass
@@ -17,7 +17,7 @@ class Rollout:
     """T steps of N envs; see ``a3c.losses`` for what each array means."""
 
     obs: np.ndarray  # [T, N, *obs_shape]
-    actions: np.ndarray  # [T, N] int64
+    actions: np.ndarray  # [T, N, *action_shape] as the head stores them (int64 or float32)
     rewards: np.ndarray  # [T, N] float32
     values: np.ndarray  # [T, N] float32
     next_values: np.ndarray  # [T, N] float32
@@ -32,14 +32,17 @@ class Rollout:
 class RolloutCollector:
     """Fills preallocated buffers from a Stepper, ``t_max`` steps at a time."""
 
-    def __init__(self, stepper: Stepper, t_max: int, record_logp: bool = False):
+    def __init__(self, stepper: Stepper, model: ActorCritic, t_max: int,
+                 record_logp: bool = False):
         self.stepper = stepper
+        self.head = model.policy
         self.t_max = t_max
         self.record_logp = record_logp  # PPO needs the behaviour log-probabilities
         n = stepper.n
         obs = np.asarray(stepper.obs)
         self.obs = np.zeros((t_max, *obs.shape), dtype=obs.dtype)
-        self.actions = np.zeros((t_max, n), dtype=np.int64)
+        spec = self.head.spec
+        self.actions = np.zeros((t_max, n, *spec.shape), dtype=spec.dtype)
         shape = (t_max, n)
         (self.rewards, self.values, self.next_values, self.terminated, self.dones, self.mask,
          self.logp) = (np.zeros(shape, dtype=np.float32) for _ in range(7))
@@ -49,13 +52,13 @@ class RolloutCollector:
         s = self.stepper
         state0 = None if s.state is None else (s.state[0].clone(), s.state[1].clone())
         for t in range(self.t_max):
-            logits, value, next_state = s.policy()
-            actions = sample_actions(logits)
+            scores, value, next_state = s.policy()
+            actions = s.act(scores)
             self.obs[t] = s.obs
             self.actions[t] = actions
             if self.record_logp:
-                self.logp[t] = torch.log_softmax(logits, -1).gather(
-                    -1, torch.from_numpy(actions)[:, None]).squeeze(-1).numpy()
+                with torch.inference_mode():
+                    self.logp[t] = self.head.log_prob(scores, torch.from_numpy(actions)).numpy()
             self.values[t] = value.numpy()
             tr = s.advance(actions, next_state)
             self.rewards[t] = tr.reward

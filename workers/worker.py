@@ -24,6 +24,7 @@ from a3c.config import TrainConfig, WorkerOptions
 from a3c.errors import UserError
 from a3c.keys import client_keys
 from a3c.models import build_model, configure_torch, signature_extra
+from a3c.normalize import NormDelta
 from a3c.params import FlatParams, model_signature
 from a3c.protocol import (
     ERROR,
@@ -88,7 +89,10 @@ class Session:
         if self.signature != body.get("signature"):
             raise UserError(f"this worker builds model {self.signature} but the learner has "
                             f"{body.get('signature')}: are both running the same version?")
-        self.stepper = Stepper(self.venv, self.model, seed)
+        norm = self.model.norm
+        self.norm = (NormDelta(norm, cfg.envs_per_worker, cfg.gamma)
+                     if norm is not None else None)
+        self.stepper = Stepper(self.venv, self.model, seed, self.norm)
         self.agent: Agent = load(self.algo.agent)(cfg, self.stepper, self.flat, self.slot, seed)
         self.pipelined = self.algo.pipelined(cfg)
         self.evaluator = EvalPlayer(cfg, obs_space, act_space)
@@ -257,6 +261,8 @@ class Worker:
         while True:
             version = s.version
             tensors, losses, steps = agent.produce(tick)
+            if s.norm is not None:  # what this worker saw, for the learner's statistics
+                tensors = {**tensors, **s.norm.take()}
             # Pipelined, the previous payload's reply has usually arrived while this one was
             # computed: the wire's round trip overlaps computation, for one version of lag.
             if pending is not None:
