@@ -57,6 +57,8 @@ COLUMNS = (
     "transport/bytes_out_per_s",
     "transport/bytes_per_update",
     "transport/worker_wait_frac",
+    # last, so that a run resumed from an older version keeps its columns in place
+    "losses/action_std",  # Box actions: the Gaussian policy's mean standard deviation
 )
 
 

@@ -12,6 +12,11 @@ from __future__ import annotations
 
 from typing import Any
 
+_PENDULUM_AC = {"envs_per_worker": 16, "t_max": 8, "gamma": 0.9, "gae_lambda": 0.95,
+                "entropy_coef": 0.0, "max_grad_norm": 0.5, "shared_encoder": False,
+                "optimizer": "adam", "lr": 1e-3, "lr_anneal": False, "norm_reward": True,
+                "total_steps": 3_000_000}
+
 PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     # 32 envs per worker and short rollouts keep both cores busy; the paper's RMSProp (alpha
     # 0.99, eps 0.1) with a larger step suits the per-sample mean loss; no entropy bonus, since
@@ -54,6 +59,40 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     ("FrozenLake-v1", "qlearn"): {"lr": 0.1, "gamma": 0.99, "envs_per_worker": 8, "t_max": 32,
                                   "eps_fraction": 0.5, "eps_end": 0.05, "param_interval": 100,
                                   "total_steps": 500_000, "target_window": 100},
+    # Pendulum-v1 (continuous torque): rl-baselines3-zoo's PPO (4 envs x 1024 steps, 10
+    # epochs of minibatches of 64, lambda 0.95, gamma 0.9, lr 1e-3, no entropy bonus; SB3's
+    # separate policy and value networks and 0.5 clipping) without its gSDE: -200 in 53k-61k
+    # env steps, 12-13 s (seeds 1-2).
+    ("Pendulum-v1", "ppo"): {"envs_per_worker": 2, "t_max": 1024, "minibatches": 64,
+                             "epochs": 10, "gae_lambda": 0.95, "gamma": 0.9, "lr": 1e-3,
+                             "lr_anneal": False, "optimizer": "adam", "entropy_coef": 0.0,
+                             "max_grad_norm": 0.5, "shared_encoder": False,
+                             "total_steps": 200_000},
+    # A3C and A2C on Pendulum with the zoo A2C's gamma 0.9, lambda, clipping and no entropy
+    # bonus, Adam at 1e-3 and rewards scaled by the return's running std: -200 in 14-17 s
+    # (a3c, 600k-740k env steps) and 25-26 s (a2c, 845k-896k), seeds 1-3.
+    ("Pendulum-v1", "a3c"): _PENDULUM_AC,
+    ("Pendulum-v1", "a2c"): _PENDULUM_AC,
+    ("Pendulum-v1", "impala"): _PENDULUM_AC,
+    # LunarLanderContinuous-v3: the zoo's PPO (16 envs x 1024 steps, 4 epochs of minibatches of
+    # 64, lambda 0.98, gamma 0.999, entropy 0.01; SB3's lr 3e-4 and 0.5 clipping)
+    ("LunarLanderContinuous-v3", "ppo"): {
+        "envs_per_worker": 8, "t_max": 1024, "minibatches": 256, "epochs": 4,
+        "gae_lambda": 0.98, "gamma": 0.999, "lr": 3e-4, "lr_anneal": False,
+        "optimizer": "adam", "entropy_coef": 0.01, "max_grad_norm": 0.5,
+        "shared_encoder": False, "total_steps": 1_000_000},
+    # HalfCheetah-v5: the zoo's tuned PPO for HalfCheetah-v4 (VecNormalize, log-std -2, ReLU
+    # [256, 256] policy and value networks, gamma 0.98, lambda 0.92, clip 0.1, value 0.58,
+    # clipping 0.8, entropy 4e-4) with 4 times its samples per update (2 envs per worker x 256
+    # steps) in 8 minibatches of 128 over 10 epochs, lr 8e-5 for its 2.06e-5: a quarter of
+    # its gradient steps per sample, each on a batch twice as large (figures in the README).
+    ("HalfCheetah-v5", "ppo"): {
+        "norm_obs": True, "norm_reward": True, "envs_per_worker": 2, "t_max": 256,
+        "minibatches": 8, "epochs": 10, "gamma": 0.98, "lr": 8e-5, "lr_anneal": False,
+        "entropy_coef": 0.000401762, "clip_coef": 0.1, "gae_lambda": 0.92,
+        "max_grad_norm": 0.8, "value_coef": 0.58096, "log_std_init": -2.0,
+        "activation": "relu", "hidden": [256, 256], "shared_encoder": False,
+        "optimizer": "adam", "total_steps": 1_000_000},
 }
 
 # Pixels (the families whose records say ``pixel``): the A3C paper's CNN with an LSTM(256) core

@@ -51,6 +51,8 @@ def plain_line(status: dict[str, Any]) -> str:
         "rejected": sum((status.get("rejected") or {}).values()),
         "workers": len(status.get("workers") or []),
     }
+    if status.get("action_std") is not None:  # a Gaussian policy's spread
+        fields["action_std"] = _fmt(status["action_std"], 3)
     ev = status.get("evaluation")
     if isinstance(ev, dict):  # episodes played of an evaluation running now
         fields["eval"] = f"{ev.get('done')}/{ev.get('total')}"
@@ -80,15 +82,19 @@ def rich_table(status: dict[str, Any], processes: dict[str, str]) -> Any:
                  f"state: {status.get('state', 'starting')}", where)
     bar = ProgressBar(total=1.0, completed=frac, width=60)
     totals = Table(box=None, show_header=True, header_style="bold")
-    for col in ("wall s", "steps", "steps/s", "updates", "upd/s", "return", "target",
-                "episodes", "stale", "rejected"):
+    cols = ["wall s", "steps", "steps/s", "updates", "upd/s", "return", "target", "episodes",
+            "stale", "rejected"]
+    row = [_fmt(status.get("wall_s")), f"{status.get('env_steps', 0):,}",
+           _fmt(status.get("sps"), 0), f"{status.get('updates', 0):,}",
+           _fmt(status.get("updates_per_s")), _ret(status.get("return_window")),
+           _ret(status.get("target")), str(status.get("episodes", 0)),
+           _fmt(status.get("staleness"), 2), str(sum((status.get("rejected") or {}).values()))]
+    if status.get("action_std") is not None:  # a Gaussian policy's spread
+        cols.append("action std")
+        row.append(_fmt(status["action_std"], 3))
+    for col in cols:
         totals.add_column(col, justify="right")
-    totals.add_row(_fmt(status.get("wall_s")), f"{status.get('env_steps', 0):,}",
-                   _fmt(status.get("sps"), 0), f"{status.get('updates', 0):,}",
-                   _fmt(status.get("updates_per_s")), _ret(status.get("return_window")),
-                   _ret(status.get("target")), str(status.get("episodes", 0)),
-                   _fmt(status.get("staleness"), 2),
-                   str(sum((status.get("rejected") or {}).values())))
+    totals.add_row(*row)
     workers = Table(box=None, show_header=True, header_style="bold")
     for col in ("worker", "process", "state", "steps", "steps/s", "episodes", "last return",
                 "lag"):

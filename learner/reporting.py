@@ -64,6 +64,7 @@ class Reporter:
         self.last_status = 0.0
         self.last_line = now
         self.rates = (0.0, 0.0)  # env steps and updates per second in the last interval
+        self.action_std: float | None = None  # a Gaussian policy's, as last logged
         self.state = "training"
 
     def episode(self, ret: float, length: int, worker: str) -> None:
@@ -141,6 +142,8 @@ class Reporter:
         for k, v in iv.losses.items():
             if f"losses/{k}" in COLUMNS:
                 values[f"losses/{k}"] = _mean(v)
+        if values.get("losses/action_std") is not None:  # Box actions: shown in the status
+            self.action_std = values["losses/action_std"]
         values.update(iv.evaluation)
         if self.metrics is not None:
             try:
@@ -171,6 +174,7 @@ class Reporter:
             "dropped_stale": c.dropped_stale, "rejected": dict(c.rejected),
             "write_failures": dict(c.write_failures), "stop_reason": run.stop.reason,
             "workers": self.roster.rows(run.rule.version, now),
+            "action_std": self.action_std,
         }
 
     def write_status(self) -> None:

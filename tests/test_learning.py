@@ -55,3 +55,29 @@ def test_qlearn_solves_slippery_frozenlake_greedily(tmp_path):
     proc = cli("eval", "--checkpoint", str(tmp_path / "run"), "--episodes", "100",
                "--show-table", check=True)
     assert "greedy policy" in proc.stdout and "G" in proc.stdout
+
+
+@pytest.mark.parametrize("algo,budget", [
+    ("ppo", 150_000),  # -200 in 53k-61k env steps (seeds 1-2), 12-13 s
+    ("a3c", 1_500_000),  # -200 in 600k-740k env steps (seeds 1-3), 14-17 s
+])
+def test_pendulum_continuous_torque_reaches_minus_250(tmp_path, algo, budget):
+    """A Gaussian policy on a Box action space (the presets for Pendulum-v1)."""
+    s = launch(tmp_path, "--env", "Pendulum-v1", "--algo", algo, "--seed", "5",
+               "--target-return", "-250", "--total-steps", str(budget),
+               "--eval-episodes", "10")
+    assert s["solved"] and s["return_window"] >= -250, s
+    assert s["env_steps"] <= budget + 40_000
+    assert s["eval_return_mean"] > -600, s  # random torques: about -1200
+
+
+@pytest.mark.parametrize("env,target", [
+    ("tests.multi_env:MultiTarget", 15.2),  # solved in about 53k env steps; random: 5.3
+    ("tests.multi_env:CopyBits", 7.6),  # about 107k; random: 4
+])
+def test_multi_discrete_and_multi_binary_actions_are_learned(tmp_path, env, target):
+    s = launch(tmp_path, "--env", env, "--algo", "a3c", "--optimizer", "adam", "--lr", "1e-3",
+               "--gamma", "0.9", "--seed", "3", "--target-return", str(target),
+               "--total-steps", "600000", "--eval-episodes", "10")
+    assert s["solved"] and s["return_window"] >= target, s
+    assert s["eval_return_mean"] >= target - 1.5, s
