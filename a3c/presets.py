@@ -70,22 +70,28 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
                              "total_steps": 200_000},
     # A3C and A2C on Pendulum with the zoo A2C's gamma 0.9, lambda, clipping and no entropy
     # bonus, Adam at 1e-3 and rewards scaled by the return's running std: -200 in 14-17 s
-    # (a3c, 600k-740k env steps) and 25-26 s (a2c, 845k-896k), seeds 1-3.
+    # (a3c, 600k-740k env steps) and 25-26 s (a2c, 845k-896k), seeds 1-3; IMPALA with them: 40 s
+    # (936k, seed 1). In scripts/bench_continuous.py, seed 1: a3c 23.2 s, a2c 37.5 s.
     ("Pendulum-v1", "a3c"): _PENDULUM_AC,
     ("Pendulum-v1", "a2c"): _PENDULUM_AC,
     ("Pendulum-v1", "impala"): _PENDULUM_AC,
     # LunarLanderContinuous-v3: the zoo's PPO (16 envs x 1024 steps, 4 epochs of minibatches of
-    # 64, lambda 0.98, gamma 0.999, entropy 0.01; SB3's lr 3e-4 and 0.5 clipping)
+    # 64, lambda 0.98, gamma 0.999; SB3's lr 3e-4 and 0.5 clipping) without its entropy bonus
+    # of 0.01, which held the policy's std at 1.0 (greedy evaluation 264 +/- 24 at 1M env
+    # steps, 150 s, against the zoo's 271 +/- 32; sampled evaluations are lower, so the final
+    # one plays the most likely actions, as the zoo's figure does)
     ("LunarLanderContinuous-v3", "ppo"): {
         "envs_per_worker": 8, "t_max": 1024, "minibatches": 256, "epochs": 4,
         "gae_lambda": 0.98, "gamma": 0.999, "lr": 3e-4, "lr_anneal": False,
-        "optimizer": "adam", "entropy_coef": 0.01, "max_grad_norm": 0.5,
-        "shared_encoder": False, "total_steps": 1_000_000},
+        "optimizer": "adam", "entropy_coef": 0.0, "max_grad_norm": 0.5,
+        "shared_encoder": False, "eval_greedy": True, "total_steps": 1_000_000},
     # HalfCheetah-v5: the zoo's tuned PPO for HalfCheetah-v4 (VecNormalize, log-std -2, ReLU
     # [256, 256] policy and value networks, gamma 0.98, lambda 0.92, clip 0.1, value 0.58,
     # clipping 0.8, entropy 4e-4) with 4 times its samples per update (2 envs per worker x 256
     # steps) in 8 minibatches of 128 over 10 epochs, lr 8e-5 for its 2.06e-5: a quarter of
-    # its gradient steps per sample, each on a batch twice as large (figures in the README).
+    # its gradient steps per sample, each on a batch twice as large. 1M env steps (seed 1):
+    # last 20 episodes 4,308 and 4,885 in two runs, 364-425 s of training; SB3 with the zoo's
+    # settings in the same benchmark run: 5,541 in 1,353 s. 16 epochs: 4,890 in 548 s.
     ("HalfCheetah-v5", "ppo"): {
         "norm_obs": True, "norm_reward": True, "envs_per_worker": 2, "t_max": 256,
         "minibatches": 8, "epochs": 10, "gamma": 0.98, "lr": 8e-5, "lr_anneal": False,

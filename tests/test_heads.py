@@ -3,6 +3,7 @@ commands that meet a non-discrete action space."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import gymnasium as gym
@@ -251,3 +252,23 @@ def test_an_lstm_gaussian_policy_learns_from_what_it_acted_with():
                                  torch.from_numpy(ro.actions).reshape(750, 1))
     np.testing.assert_allclose(logp.detach().numpy().reshape(250, 3), ro.logp, rtol=1e-4,
                                atol=1e-5)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo,extra", [
+    ("a2c", ()), ("ppo", ("--async",)), ("impala", ()), ("pg", ()),
+    ("a3c", ("--lstm", "--shared-encoder", "--squash", "--state-dependent-std")),
+])
+def test_every_actor_critic_runs_on_box_actions_with_nothing_rejected(tmp_path, algo, extra):
+    from tests.conftest import free_port
+
+    run = tmp_path / "run"
+    proc = cli("launch", "--workers", "2", "--plain", "--env", "Pendulum-v1", "--algo", algo,
+               *extra, "--norm-obs", "--total-steps", "6000", "--target-return", "none",
+               "--eval-episodes", "2", "--run-dir", str(run),
+               "--bind", f"tcp://127.0.0.1:{free_port()}", timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["env_steps"] >= 6000 and summary["updates"] > 0
+    assert not any((summary.get("rejected") or {}).values()), summary
+    assert math.isfinite(summary["eval_return_mean"])
