@@ -31,9 +31,12 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     # REINFORCE as the seed's chapter 2 trains it, with Adam at 1e-2 (as Spinning Up's VPG on
     # CartPole): one gradient per 8 whole episodes per worker, solved in 37k-79k env steps,
     # 0.8-1.5 s (seeds 1-7). With --baseline, also --no-shared-encoder: a value head regressed
-    # on returns of up to 100 beside the policy on one encoder slowed it 4-5 times.
+    # on returns of up to 100 beside the policy on one encoder slowed it 4-5 times. An entropy
+    # bonus of 0.01: without it, one CI run's policy went near-deterministic (entropy 0.13)
+    # within 137k steps and stayed below 400 for its 1M; with it, seeds 21-36 all solved, in
+    # 35k-173k env steps (median 47k), 0.58-2.56 s.
     ("CartPole-v1", "pg"): {"envs_per_worker": 8, "lr": 1e-2, "optimizer": "adam",
-                            "entropy_coef": 0.0, "total_steps": 1_000_000},
+                            "entropy_coef": 0.01, "total_steps": 1_000_000},
     # rl-baselines3-zoo's PPO for CartPole-v1 (8 envs, 32 steps, 20 epochs over one batch of
     # 256, lambda 0.8, gamma 0.98, lr 1e-3 annealed), split over two workers, with its 0.5
     # gradient clipping and, as SB3's MlpPolicy, separate policy and value networks. Rollouts

@@ -38,7 +38,7 @@ def test_cartpole_reaches_195(tmp_path, algo, budget):
 
 @pytest.mark.parametrize("algo,budget", [
     ("impala", 1_000_000),  # 110k-162k steps over seeds 1-5
-    ("pg", 1_000_000),  # 37k-79k steps over seeds 1-7
+    ("pg", 1_000_000),  # 35k-173k steps over seeds 21-36
 ])
 def test_launch_with_two_workers_solves_cartpole(tmp_path, algo, budget):
     """`launch --workers 2 --algo X` as a user types it: CartPole-v1's own 475 threshold."""
