@@ -32,7 +32,7 @@ import torch
 from torch import nn
 
 from a3c.errors import UserError
-from a3c.payloads import ActionSpec
+from a3c.payloads import ActionSpec, discrete_actions
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
@@ -53,6 +53,10 @@ class ActionHead(nn.Linear):
 
     kind = ""
     spec: ActionSpec
+
+    def __init__(self, features: int, outputs: int):
+        super().__init__(features, outputs)
+        init_linear(self, 0.01)  # a near-uniform (or near-zero-mean) first policy
 
     def scores(self, features: torch.Tensor) -> torch.Tensor:
         return self(features)
@@ -86,9 +90,8 @@ class CategoricalHead(ActionHead):
 
     def __init__(self, features: int, space: gym.spaces.Discrete):
         super().__init__(features, int(space.n))
-        init_linear(self, 0.01)
         self.start = int(space.start)
-        self.spec = ActionSpec((), "int64", high=np.array(int(space.n)))
+        self.spec = discrete_actions(int(space.n))
 
     def sample(self, scores: torch.Tensor, greedy: bool = False) -> torch.Tensor:
         if greedy:
@@ -118,7 +121,6 @@ class MultiCategoricalHead(ActionHead):
                             "supported (one dimension of components only)")
         self.sizes = [int(n) for n in space.nvec]
         super().__init__(features, sum(self.sizes))
-        init_linear(self, 0.01)
         self.start = np.asarray(space.start, dtype=np.int64)
         self.spec = ActionSpec((len(self.sizes),), "int64", high=space.nvec.astype(np.int64))
 
@@ -155,7 +157,6 @@ class BernoulliHead(ActionHead):
             raise UserError(f"MultiBinary actions of shape {shape} are not supported (one "
                             "dimension of bits only)")
         super().__init__(features, shape[0])
-        init_linear(self, 0.01)
         self.spec = ActionSpec(shape, "int64", high=np.full(shape, 2, dtype=np.int64))
 
     def sample(self, scores: torch.Tensor, greedy: bool = False) -> torch.Tensor:
@@ -188,7 +189,6 @@ class GaussianHead(ActionHead):
         self.dim = shape[0]
         self.state_dependent = state_dependent_std
         super().__init__(features, 2 * self.dim if state_dependent_std else self.dim)
-        init_linear(self, 0.01)
         if state_dependent_std:
             with torch.no_grad():
                 self.bias[self.dim:] = log_std_init

@@ -178,6 +178,10 @@ def _greedy(scores: torch.Tensor, greedy: bool = True) -> np.ndarray:
     return scores.argmax(-1).numpy()
 
 
+def _same(actions: np.ndarray) -> np.ndarray:
+    return actions
+
+
 def _normalized(norm: RunningNorm | None, obs: torch.Tensor) -> torch.Tensor:
     return obs if norm is None else norm(obs)
 
@@ -274,7 +278,8 @@ class QNetwork(nn.Module):
 
     greedy_only = True
     recurrent = False
-    act = staticmethod(_greedy)
+    act = staticmethod(_greedy)  # action values: the best action
+    to_env = staticmethod(_same)
 
     def __init__(self, encoder: Encoder, n_actions: int, dueling: bool = False,
                  norm: RunningNorm | None = None):
@@ -295,9 +300,6 @@ class QNetwork(nn.Module):
     def initial_state(self, n: int) -> State:
         return None
 
-    def to_env(self, actions: np.ndarray) -> np.ndarray:
-        return actions
-
     def step(self, obs: torch.Tensor, state: State) -> tuple[torch.Tensor, torch.Tensor, State]:
         q = self.q_values(obs)
         return q, q.max(-1).values, None
@@ -310,6 +312,7 @@ class QTable(nn.Module):
     recurrent = False
     norm = None
     act = staticmethod(_greedy)
+    to_env = staticmethod(_same)
 
     def __init__(self, n_states: int, n_actions: int):
         super().__init__()
@@ -317,9 +320,6 @@ class QTable(nn.Module):
 
     def initial_state(self, n: int) -> State:
         return None
-
-    def to_env(self, actions: np.ndarray) -> np.ndarray:
-        return actions
 
     def step(self, obs: torch.Tensor, state: State) -> tuple[torch.Tensor, torch.Tensor, State]:
         q = self.table[obs.reshape(-1).long()]
@@ -331,10 +331,6 @@ Model = ActorCritic | QNetwork | QTable
 
 ACTIVATION_LAYERS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 assert set(ACTIVATIONS) == set(ACTIVATION_LAYERS), "a3c.config.ACTIVATIONS names these"
-
-
-def _activation(name: str) -> type[nn.Module]:
-    return ACTIVATION_LAYERS[name]
 
 
 def running_norm(cfg: TrainConfig, obs_space: gym.Space) -> RunningNorm | None:
@@ -354,7 +350,7 @@ def actor_critic(obs_space: gym.Space, action_space: gym.Space, *, hidden: list[
                  state_dependent_std: bool = False, squash: bool = False,
                  log_std_init: float = 0.0, norm: RunningNorm | None = None) -> ActorCritic:
     """The actor-critic for these spaces."""
-    act = _activation(activation)
+    act = ACTIVATION_LAYERS[activation]
     value_encoder = None if shared_encoder else make_encoder(obs_space, hidden, act, cnn,
                                                               pixel_norm)
 

@@ -51,6 +51,7 @@ class DQNRule(Rule):
         self.wire_shape = (1, *self.obs_shape[1:]) if stack > 1 else self.obs_shape
         self.obs_dtype = np.dtype(space.dtype).name
         self.n_actions = n_discrete(env.action_space, "dqn's action space")
+        self.actions = discrete_actions(self.n_actions)
         d = cfg.dqn
         self.replay = Replay(d.buffer_size, self.obs_shape, np.dtype(space.dtype),
                              gamma=cfg.gamma, n_step=d.n_step, stack=stack,
@@ -63,8 +64,7 @@ class DQNRule(Rule):
         return self.published
 
     def check(self, msg: Message) -> None:
-        check_transitions(msg, self.wire_shape, self.obs_dtype,
-                          discrete_actions(self.n_actions))
+        check_transitions(msg, self.wire_shape, self.obs_dtype, self.actions)
 
     def submit(self, worker: bytes, msg: Message, progress: float,
                live: set[bytes]) -> Outcome:
@@ -138,6 +138,7 @@ class QLearnRule(Rule):
         super().__init__(model, cfg, env)
         self.n_states = n_discrete(env.observation_space, "qlearn's observation space")
         self.n_actions = n_discrete(env.action_space, "qlearn's action space")
+        self.actions = discrete_actions(self.n_actions)
         self.table = self.flat.numpy().reshape(self.n_states, self.n_actions)
         self.published = self.flat.numpy().copy()
         self.since_publish = 0
@@ -146,7 +147,7 @@ class QLearnRule(Rule):
         return self.published
 
     def check(self, msg: Message) -> None:
-        check_transitions(msg, (), "int64", discrete_actions(self.n_actions))
+        check_transitions(msg, (), "int64", self.actions)
         obs = msg.tensors["obs"]
         if obs.min() < 0 or obs.max() >= self.n_states:
             raise ProtocolError("body", f"states outside [0, {self.n_states})")

@@ -206,7 +206,7 @@ def test_a_missing_extra_is_one_line_naming_it(monkeypatch):
         assert f"a3c-zmq[{extra}]" in str(e.value)
 
 
-def test_gaussian_entropy_grows_with_log_std():
+def test_gaussian_entropy_is_the_closed_form_at_unit_std():
     head = gaussian(log_std=0.0)
     s = head.scores(torch.zeros(1, 5))
     assert float(head.entropy(s).detach()) == pytest.approx(2 * (0.5 + 0.5 * math.log(2 * math.pi)))

@@ -171,8 +171,8 @@ def test_a_run_checkpoints_every_samples_statistics_and_eval_uses_them(tmp_path)
     out = cli("eval", "--checkpoint", str(run), "--episodes", "2", timeout=120)
     assert out.returncode == 0 and "Pendulum-v1" in out.stdout, out.stderr
     # a model without those statistics acts differently on the same observation
-    fresh = build_model(from_dict(ckpt["config"]), model.norm and gym.spaces.Box(
-        -8, 8, (3,), np.float32), gym.spaces.Box(-2, 2, (1,), np.float32))
+    fresh = build_model(from_dict(ckpt["config"]), gym.spaces.Box(-8, 8, (3,), np.float32),
+                        gym.spaces.Box(-2, 2, (1,), np.float32))
     fresh.load_state_dict({k: v for k, v in state.items() if not k.startswith("norm.")},
                           strict=False)
     obs = torch.tensor([[0.5, -0.5, 3.0]])
