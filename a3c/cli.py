@@ -18,9 +18,9 @@ from collections.abc import Sequence
 from typing import Any, NoReturn
 
 from a3c.algorithms import ALGORITHMS
-from a3c.config import GROUPS, LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions
+from a3c.config import DEFAULTS, GROUPS, LaunchOptions, LearnerOptions, TrainConfig, WorkerOptions
 from a3c.errors import UserError
-from a3c.presets import preset_for
+from a3c.presets import defaults_for, preset_for
 from a3c.resolve import Resolved, describe, file_settings, resolve
 from a3c.settings import Setting, load_yaml, options, settings_of
 
@@ -59,13 +59,15 @@ def _shown(value: Any) -> str:
 
 def add_settings(parser: argparse.ArgumentParser, title: str, settings: Sequence[Setting], *,
                  hidden: bool = False, preset: dict[str, Any] | None = None,
-                 preset_label: str = "") -> None:
+                 preset_label: str = "", base: dict[str, Any] | None = None) -> None:
     """One flag per setting, in a section ``title`` (parsed but not listed when ``hidden``);
-    where ``preset`` sets a value, --help shows it beside the default."""
+    --help shows the default (``base``'s value where the algorithm's defaults set one) and,
+    where ``preset`` sets a value, that beside it."""
     group = parser.add_argument_group(title)
     for s in settings:
         default = s.default
-        parts = [] if "(default" in s.help else [f"default: {_shown(default) or 'none'}"]
+        shown = (base or {}).get(s.name, default)
+        parts = [] if "(default" in s.help else [f"default: {_shown(shown) or 'none'}"]
         if preset and s.name in preset:
             parts.append(f"{preset_label}: {_shown(preset[s.name])}")
         text = s.help + (f" ({'; '.join(parts)})" if parts else "")
@@ -80,38 +82,44 @@ def add_settings(parser: argparse.ArgumentParser, title: str, settings: Sequence
                            metavar=s.name.upper() if not choices else None, help=text)
 
 
-def scan(argv: Sequence[str]) -> tuple[str, str, bool]:
-    """The --algo, --env and --preset that ``argv`` (or its --config file) asks for."""
+def scan(argv: Sequence[str]) -> tuple[str, str, bool, str]:
+    """The --algo, --env, --preset and --defaults that ``argv`` (or its --config file) asks
+    for."""
     p = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     p.add_argument("--algo", default=None)
     p.add_argument("--env", default=None)
+    p.add_argument("--defaults", default=None)
     p.add_argument("--config", default=None)
     p.add_argument("--preset", action=argparse.BooleanOptionalAction, default=True)
     ns, _ = p.parse_known_args(list(argv))
-    algo, env = ns.algo, ns.env
-    if ns.config and ns.config != "-" and (algo is None or env is None):
+    algo, env, defaults = ns.algo, ns.env, ns.defaults
+    if ns.config and ns.config != "-" and (algo is None or env is None or defaults is None):
         try:
             values = load_yaml(ns.config)
         except UserError:
             values = {}
         algo = algo or values.get("algo")
         env = env or values.get("env")
-    return str(algo or TrainConfig.algo), str(env or TrainConfig.env), bool(ns.preset)
+        defaults = defaults or values.get("defaults")
+    return (str(algo or TrainConfig.algo), str(env or TrainConfig.env), bool(ns.preset),
+            str(defaults or TrainConfig.defaults))
 
 
 def add_train_settings(parser: argparse.ArgumentParser, argv: Sequence[str]) -> None:
     """TrainConfig's flags: its top level as 'training', then one section per group. The
     groups the scanned --algo does not read are parsed (a3c.resolve refuses them with a
     reason) but not listed."""
-    algo, env, use_preset = scan(argv)
+    algo, env, use_preset, which = scan(argv)
     record = ALGORITHMS.get(algo, ALGORITHMS[TrainConfig.algo])
     preset, label = preset_for(env, record.name) if use_preset else ({}, "")
+    base = defaults_for(record.name, which if which in DEFAULTS else TrainConfig.defaults)[0]
     table = settings_of(TrainConfig).values()
     add_settings(parser, "training", [s for s in table if s.group is None], preset=preset,
-                 preset_label=label)
+                 preset_label=label, base=base)
     for g in GROUPS:
         add_settings(parser, g.title, [s for s in table if s.group == g.attr],
-                     hidden=not record.reads(g.attr), preset=preset, preset_label=label)
+                     hidden=not record.reads(g.attr), preset=preset, preset_label=label,
+                     base=base)
     others = ", ".join(a for a in ALGORITHMS if a != record.name)
     parser.epilog = (f"Listed: the settings --algo {record.name} reads. For those of the other "
                      f"algorithms ({others}) add --algo NAME before --help. `a3c config --env "
@@ -386,6 +394,11 @@ def run(argv: Sequence[str] | None, make: Any) -> int:
         return e.exit_code
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `a3c config | head`: the reader left; nothing to say
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -22,6 +22,7 @@ WIRE_DTYPES = ("float32", "float16", "bfloat16")
 CNN_KINDS = ("auto", "a3c", "nature", "minatar")
 PIXEL_NORMS = ("scale", "frame")
 ACTIVATIONS = ("tanh", "relu")
+DEFAULTS = ("measured", "a3c-paper")
 
 
 def opt(default: Any, help: str, **meta: Any) -> Any:
@@ -253,6 +254,11 @@ class TrainConfig:
     """Everything that defines a run; the learner sends it to every worker in the welcome."""
 
     algo: str = opt("a3c", "training algorithm (one record each in a3c/algorithms.py)")
+    defaults: str = opt("measured", "the defaults beneath the preset, file and flags: measured "
+                        "(chosen per algorithm over scripts/bench_defaults.py's suite of "
+                        "untuned tasks) or a3c-paper (the A3C paper's shared RMSProp, eps 0.1 "
+                        "inside the square root, lr 7e-4 annealed, clipping at 40, and the "
+                        "rest as before 2026-12-16)", choices=DEFAULTS)
     env: str = opt("CartPole-v1", "environment spec: a gymnasium id (CartPole-v1, ALE/Pong-v5, "
                    "MinAtar/Breakout-v1, VizdoomBasic-v1), mario:SuperMarioBros-1-1-v0, "
                    "retro:GAME, trading:spread or pkg.module:Factory")
@@ -286,6 +292,10 @@ class LearnerOptions:
     max_message_mb: float = opt(64.0, "largest message accepted, in MiB", exclusive_minimum=0.0)
     max_workers: int = opt(1024, "most workers known at once (more hellos are refused)",
                            minimum=1)
+    expect_workers: int = opt(0, "a2c and synchronous ppo: hold the first step until this "
+                              "many workers have joined (at most --sync-timeout after the "
+                              "first payload), so a seeded run does not depend on which "
+                              "worker started first; launch sets it to --workers", minimum=0)
     wandb: str = opt("", "also send the metrics, config and summary to this Weights & Biases "
                      "project (pip install 'a3c-zmq[wandb]'; WANDB_MODE=offline keeps them in "
                      "the run folder)")

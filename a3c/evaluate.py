@@ -6,6 +6,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import torch
 
 from a3c.models import Model
 from a3c.stepper import Stepper
@@ -41,21 +42,30 @@ def evaluate_episodes(model: Model, spec: str, episodes: int, *, seed: int,
     quota = np.array([episodes // n + (i < episodes % n) for i in range(n)])
     venv = make_vec_env(spec, n, env_kwargs, training=False)
     try:
-        stepper = Stepper(venv, model, seed)
-        counted = np.zeros(n, dtype=np.int64)
-        out: list[tuple[float, int]] = []
-        while (counted < quota).any():
-            scores, _, next_state = stepper.policy()
-            tr = stepper.advance(stepper.act(scores, greedy), next_state)
-            for i, ret, length in tr.episodes:
-                if counted[i] < quota[i]:
-                    out.append((float(ret), int(length)))
-                    counted[i] += 1
-            if tick is not None:
-                tick(len(out))
-        return out
+        # actions sampled from a generator of the evaluation's own seed: the same episodes
+        # for the same parameters and seed, and the caller's (a training worker's) stream
+        # untouched
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            return _play(Stepper(venv, model, seed), quota, greedy, tick)
     finally:
         venv.close()
+
+
+def _play(stepper: Stepper, quota: np.ndarray, greedy: bool,
+          tick: Callable[[int], None] | None) -> list[tuple[float, int]]:
+    counted = np.zeros(len(quota), dtype=np.int64)
+    out: list[tuple[float, int]] = []
+    while (counted < quota).any():
+        scores, _, next_state = stepper.policy()
+        tr = stepper.advance(stepper.act(scores, greedy), next_state)
+        for i, ret, length in tr.episodes:
+            if counted[i] < quota[i]:
+                out.append((float(ret), int(length)))
+                counted[i] += 1
+        if tick is not None:
+            tick(len(out))
+    return out
 
 
 def load_model(path: str, env: str | None = None) -> tuple[Model, Any, str]:

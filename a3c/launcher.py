@@ -32,7 +32,7 @@ from typing import IO, Any
 
 from a3c.config import WorkerOptions
 from a3c.errors import UserError
-from a3c.resolve import DEFAULT, Resolved
+from a3c.resolve import DEFAULT, FLAG, Resolved
 from a3c.runs import RunDir, default_run_dir, read_json
 from a3c.settings import to_argv
 from a3c.status import plain_line, rich_table
@@ -116,7 +116,12 @@ class Launcher:
                             f"(or --resume {self.run.path} to continue it)")
         self.made_folder = not self.run.path.exists()
         self.run.logs.mkdir(parents=True, exist_ok=True)
-        self.lopts = dataclasses.replace(lopts, bind=bind, run_dir=str(self.run.path))
+        # the first synchronous step waits for the workers started here, unless told otherwise
+        source = resolved.sources.get("expect_workers", DEFAULT)
+        given = source == FLAG or source.startswith("--config")
+        self.lopts = dataclasses.replace(
+            lopts, bind=bind, run_dir=str(self.run.path),
+            expect_workers=lopts.expect_workers if given else opts.workers)
         py = [sys.executable, "-m", "a3c.cli"]
         config = Resolved(cfg, self.lopts).yaml().encode()
         self.learner = Child("learner", [*py, "learner", "--config", "-", "--no-preset"],
@@ -134,6 +139,7 @@ class Launcher:
         self.gave_up = False
         self.started = 0.0
         self.listened = False  # the learner has served (its status.json names it)
+        self.start_error = ""  # the learner's one-line reason, when it never served
 
     def on_signal(self, signum: int, frame: Any) -> None:
         self.interrupts += 1
@@ -145,10 +151,12 @@ class Launcher:
             for c in [self.learner, *self.workers]:
                 c.signal(signal.SIGKILL)
 
-    def run_all(self) -> int:
-        """Start everything, supervise until the learner exits, clean up; the exit code."""
-        signal.signal(signal.SIGINT, self.on_signal)
-        signal.signal(signal.SIGTERM, self.on_signal)
+    def run_all(self, signals: bool = True) -> int:
+        """Start everything, supervise until the learner exits, clean up; the exit code.
+        ``signals``: Ctrl-C and SIGTERM stop the run (only the main thread can take them)."""
+        if signals:
+            signal.signal(signal.SIGINT, self.on_signal)
+            signal.signal(signal.SIGTERM, self.on_signal)
         self.started = time.time()
         self.learner.start()
         for w in self.workers:
@@ -290,6 +298,7 @@ class Launcher:
         folder (one that this launch made and nothing wrote a run into)."""
         errors = _error_lines(self.learner.log_path)
         if errors:
+            self.start_error = errors[-1].removeprefix("error: ")
             print(errors[-1], file=sys.stderr, flush=True)
         else:
             print(f"launch: the learner exited with {code} before it listened; its log "

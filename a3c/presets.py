@@ -1,8 +1,10 @@
 """Per-env, per-algorithm hyperparameter presets, as rl-baselines3-zoo keeps them.
 
-A preset sits between the dataclass defaults and the user's own settings:
-defaults < preset for (--env, --algo) < --config file < flags. ``--no-preset`` skips it. A
-preset records what was measured to work best for one env and algorithm with ``launch
+A preset sits between the defaults and the user's own settings: dataclass defaults < the
+algorithm's measured defaults (``a3c.algorithms``; ``--defaults a3c-paper`` instead keeps the
+dataclass defaults, the A3C paper's) < preset for (--env, --algo) < --config file < flags.
+``--no-preset`` skips it. Presets are for speed, the defaults for correctness. A preset
+records what was measured to work best for one env and algorithm with ``launch
 --workers 2`` on 2 cores (scripts/bench_cartpole.py). Where no preset names the env, its
 family's record (``envs.families``) may hold one; for families of 84x84 pixel frames it sits
 on top of the pixel preset of the algorithm here.
@@ -10,12 +12,27 @@ on top of the pixel preset of the algorithm here.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 _PENDULUM_AC = {"envs_per_worker": 16, "t_max": 8, "gamma": 0.9, "gae_lambda": 0.95,
                 "entropy_coef": 0.0, "max_grad_norm": 0.5, "shared_encoder": False,
                 "optimizer": "adam", "lr": 1e-3, "lr_anneal": False, "norm_reward": True,
                 "total_steps": 3_000_000}
+
+
+def paper_settings() -> dict[str, Any]:
+    """The dataclass defaults (the A3C paper's optimizer: RMSProp shared by the workers, alpha
+    0.99, eps 0.1 inside the square root, lr 7e-4 annealed to 0, clipping at 40; the rest as
+    in every version before 2026-12-16) of every setting that some algorithm's measured
+    defaults change. ``--defaults a3c-paper`` puts them beneath everything, and every preset
+    carries them beneath its own values, since presets were measured over them."""
+    from a3c.algorithms import ALGORITHMS
+    from a3c.settings import SETTINGS
+
+    names = sorted({k for a in ALGORITHMS.values() for k in a.defaults})
+    return {k: SETTINGS[k].default for k in names}
+
 
 PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     # 32 envs per worker and short rollouts keep both cores busy; the paper's RMSProp (alpha
@@ -132,23 +149,35 @@ PIXEL_PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def _copy(values: dict[str, Any]) -> dict[str, Any]:
+def _copy(values: Mapping[str, Any]) -> dict[str, Any]:
     return {k: (dict(v) if isinstance(v, dict) else list(v) if isinstance(v, list) else v)
             for k, v in values.items()}
+
+
+def defaults_for(algo: str, name: str) -> tuple[dict[str, Any], str]:
+    """The defaults layer beneath presets, files and flags, and its label: the algorithm's
+    measured defaults (``--defaults measured``) or the A3C paper's (``a3c-paper``)."""
+    from a3c.algorithms import algorithm
+
+    if name == "a3c-paper":
+        return paper_settings(), "defaults a3c-paper"
+    values = algorithm(algo).defaults
+    return (_copy(values), f"defaults {algo}") if values else ({}, "")
 
 
 def preset_for(env: str, algo: str) -> tuple[dict[str, Any], str]:
     """The preset settings for ``env`` and ``algo`` and where they come from ('' and {}: none).
 
     An env's own preset wins; else its family's, on top of the pixel preset for pixel
-    families."""
+    families. Every preset was measured over the a3c-paper settings and carries them
+    beneath its own, so a preset does what it was measured to do whatever the defaults."""
     from envs import family
 
     if (env, algo) in PRESETS:
-        return _copy(PRESETS[(env, algo)]), f"preset {env}/{algo}"
+        return {**paper_settings(), **_copy(PRESETS[(env, algo)])}, f"preset {env}/{algo}"
     fam = family(env)
     base = PIXEL_PRESETS.get(algo, {}) if fam.pixel else {}
     own = fam.presets.get(algo, {})
     if not base and not own:
         return {}, ""
-    return _copy({**base, **own}), f"preset {fam.name}/{algo}"
+    return {**paper_settings(), **_copy({**base, **own})}, f"preset {fam.name}/{algo}"

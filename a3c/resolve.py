@@ -1,6 +1,7 @@
 """A run's configuration from its layers, with where each value came from.
 
-defaults < preset for (--env, --algo) (or, resuming, the run's own config.yaml) < the
+defaults (the dataclasses', then the algorithm's measured ones or a named profile, by
+``--defaults``) < preset for (--env, --algo) (or, resuming, the run's own config.yaml) < the
 ``--config`` file < flags. ``a3c config`` prints the result; ``launch`` and ``a3c learner``
 run it. Settings of groups the algorithm does not read are refused when a user gives them
 (a flag or a file), so ``--epochs`` on an A3C run is an error, not silently ignored.
@@ -19,7 +20,7 @@ import yaml
 from a3c.algorithms import ALGORITHMS, algorithm
 from a3c.config import GROUPS, LaunchOptions, LearnerOptions, TrainConfig
 from a3c.errors import UserError
-from a3c.presets import preset_for
+from a3c.presets import defaults_for, preset_for
 from a3c.settings import (
     SETTINGS,
     check_value,
@@ -93,10 +94,14 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
         folder = str(given["resume"])
         layers.append((f"run {folder}", {**read_run_config(folder), "run_dir": folder,
                                          "resume": folder}))
-    elif preset:
+    else:
         env = str(given.get("env", TrainConfig.env))
-        algo = str(given.get("algo", TrainConfig.algo))
-        layers.append(preset_for(env, algo)[::-1])
+        algo = algorithm(str(given.get("algo", TrainConfig.algo))).name
+        which = coerce(SETTINGS["defaults"], given.get("defaults", TrainConfig.defaults))
+        check_value(SETTINGS["defaults"], which)
+        layers.append(defaults_for(algo, which)[::-1])
+        if preset:
+            layers.append(preset_for(env, algo)[::-1])
     _check_file_values(file, file_label)
     layers += [(f"--config {file_label}", file), (FLAG, flags)]
     values: dict[str, Any] = {}
@@ -156,7 +161,8 @@ def describe(r: Resolved) -> str:
         names = [n for n, s in SETTINGS.items() if s.group == attr]
         rows.append((title, names))
     width = max(len(n) for n in SETTINGS) + 2
-    lines = [f"# {r.cfg.algo} on {r.cfg.env}: defaults < preset < --config < flags"]
+    lines = [f"# {r.cfg.algo} on {r.cfg.env}: defaults < --defaults {r.cfg.defaults} < preset "
+             "< --config < flags"]
     for title, names in rows:
         lines.append(f"{title}:")
         for n in names:

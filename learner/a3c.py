@@ -83,7 +83,7 @@ class A2CRule(A3CRule):
                     now: float | None = None) -> Outcome:
         if not self.barrier.due(live, time.monotonic() if now is None else now):
             return Outcome()
-        members = self.barrier.take()
+        members = self.barrier.take(self.slot_of)
         grad = self.flat.grad_numpy()
         grad[:] = 0.0
         total = sum(w for _, w in members.values())

@@ -8,6 +8,7 @@ v+1. Rules never touch sockets.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -52,6 +53,9 @@ class Rule:
                                         rms_eps=o.rms_eps, adam_eps=o.adam_eps,
                                         rms_eps_inside=o.rms_eps_inside)
         self.version = 0
+        # a worker's slot (the learner's roster sets it): synchronous rules combine their
+        # members in slot order, so a seeded run sums in the same order every time
+        self.slot_of: Callable[[bytes], int] = lambda worker: 0
 
     @property
     def numel(self) -> int:
@@ -79,6 +83,12 @@ class Rule:
     def tick(self, now: float, live: set[bytes], progress: float) -> Outcome:
         """Time passes (synchronous rules go on without late workers)."""
         return Outcome()
+
+    def expect_workers(self, n: int) -> None:
+        """A synchronous rule holds its first step until ``n`` workers are live."""
+        barrier = getattr(self, "barrier", None)
+        if isinstance(barrier, Barrier):
+            barrier.expected = n
 
     def step(self, progress: float) -> tuple[float, float]:
         """Clip the gradient in the flat buffer and take one optimizer step; (norm, lr)."""
@@ -116,6 +126,8 @@ class Barrier(Generic[T]):
         self.timeout = timeout
         self.members: dict[bytes, T] = {}  # worker -> what the rule keeps of its payload
         self.opened: float | None = None
+        self.expected = 0  # until this many workers are live (once), wait for them
+
 
     def add(self, worker: bytes, item: T, now: float) -> None:
         if not self.members:
@@ -123,12 +135,23 @@ class Barrier(Generic[T]):
         self.members[worker] = item
 
     def due(self, live: set[bytes], now: float) -> bool:
-        """Every live worker is in, or the first arrival waited ``timeout`` seconds."""
+        """Every live worker is in, or the first arrival waited ``timeout`` seconds. Until
+        ``expected`` workers have been live at once (or one wait timed out), fewer are not
+        enough: the first step waits for the workers still starting."""
         if not self.members:
             return False
         assert self.opened is not None
-        return live <= self.members.keys() or now - self.opened >= self.timeout
+        if now - self.opened >= self.timeout:
+            self.expected = 0
+            return True
+        if len(live) < self.expected:
+            return False
+        self.expected = 0
+        return live <= self.members.keys()
 
-    def take(self) -> dict[bytes, T]:
+    def take(self, order: Callable[[bytes], Any] | None = None) -> dict[bytes, T]:
+        """The members, by ``order`` of their workers (else by arrival), and a new barrier."""
         members, self.members, self.opened = self.members, {}, None
+        if order is not None:
+            members = {w: members[w] for w in sorted(members, key=lambda w: (order(w), w))}
         return members

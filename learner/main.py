@@ -124,6 +124,7 @@ def _bind_and_serve(cfg: TrainConfig, opts: LearnerOptions, folder: RunDir, rule
             folder.create(resolved.yaml())
         else:
             atomic_write(folder.config, resolved.yaml().encode())
+        rule.expect_workers(opts.expect_workers)
         stop = StopRules(cfg.stop, target, restored.recent if restored else ())
         run = LearnerRun(folder, cfg, rule, signature, stop, restored, log=log, lock=lock)
         tracker = WandbTracker(opts.wandb, run_id=run.run_id, name=folder.path.name,

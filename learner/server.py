@@ -71,6 +71,7 @@ class LearnerServer:
         self.algo = algo
         self.run = run
         self.rule = run.rule
+        self.rule.slot_of = self._slot_of
         self.stop = run.stop
         self.counters = run.counters
         self.roster = roster
@@ -246,6 +247,10 @@ class LearnerServer:
             self.last_hello = {i: t for i, t in self.last_hello.items()
                                if now - t < HELLO_GAP_S}
 
+    def _slot_of(self, identity: bytes) -> int:
+        entry = self.roster.get(identity)
+        return entry.slot if entry is not None else self.roster.max_workers
+
     def on_payload(self, identity: bytes, entry: WorkerEntry, msg: Message) -> None:
         """Gradients, a rollout or transitions: validated in full, then given to the rule
         (and its normalization statistics merged)."""
@@ -346,7 +351,7 @@ class LearnerServer:
         self.roster.forget_silent(now, self.run.cfg.run.heartbeat_timeout, self.waiting)
         self.evaluator.give_up(self.roster.live())
         cfg, c = self.run.cfg, self.counters
-        ev = self.evaluator.tick(sorted(self.roster.live()), c.env_steps,
+        ev = self.evaluator.tick(sorted(self.roster.live(), key=self._slot_of), c.env_steps,
                                  cfg.seed + EVAL_SEED_OFFSET + c.env_steps)
         if ev is not None:
             self.reporter.evaluated(ev)
@@ -368,7 +373,7 @@ class LearnerServer:
         self.final = True
         cfg = self.run.cfg
         self.evaluator.current = None  # a periodic one still running is superseded
-        ev = self.evaluator.start("final", sorted(self.roster.live()), episodes,
+        ev = self.evaluator.start("final", sorted(self.roster.live(), key=self._slot_of), episodes,
                                   cfg.seed + EVAL_SEED_OFFSET, self.counters.env_steps,
                                   cfg.stop.eval_greedy)
         for identity, seq in list(self.waiting.items()):  # held at a barrier, or in flight

@@ -98,6 +98,55 @@ def test_barrier_goes_on_without_a_missing_worker():
     assert b.due(live, now=300.1)  # everyone is in: no need to wait
 
 
+def test_barrier_holds_the_first_step_for_the_expected_workers_and_orders_by_slot():
+    b = Barrier(timeout=5.0)
+    b.expected = 2
+    b.add(b"late", "g-late", now=100.0)
+    assert not b.due({b"late"}, now=101.0)  # one joined of the two launch started: wait
+    b.add(b"early", "g-early", now=101.5)
+    assert b.due({b"late", b"early"}, now=101.5)
+    slots = {b"early": 0, b"late": 1}
+    assert list(b.take(slots.__getitem__)) == [b"early", b"late"]  # slot order, not arrival
+    # once the expected workers came, a barrier goes on with whoever is live
+    b.add(b"early", "x", now=200.0)
+    assert b.due({b"early"}, now=200.0)
+    # if they never all come, the first step waits at most the timeout, and only once
+    b = Barrier(timeout=5.0)
+    b.expected = 3
+    b.add(b"a", "g", now=10.0)
+    assert not b.due({b"a"}, now=14.9) and b.due({b"a"}, now=15.0)
+    b.take()
+    b.add(b"a", "g", now=20.0)
+    assert b.due({b"a"}, now=20.0)
+
+
+def test_a2c_sums_in_slot_order_whatever_the_arrival_order():
+    """Float sums depend on their order ((a + b) + c != (c + b) + a); a step sums its
+    members in slot order, so the arrival order cannot change a parameter's last bit."""
+    cfg = config(algo="a2c", hidden=[8], lr=0.05, lr_anneal=False, max_grad_norm=0.0)
+    space, act = venv().single_observation_space, gym.spaces.Discrete(2)
+    workers = (b"x", b"y", b"z")
+    torch.manual_seed(0)
+    numel = A2CRule(build_model(cfg, space, act), cfg, EnvInfo(space, act, None, None)).numel
+    rng = np.random.default_rng(0)
+    grads = {w: (rng.normal(size=numel) * scale).astype(np.float32)
+             for w, scale in zip(workers, (1e4, 1e-3, 1e2), strict=True)}
+    naive = {order: sum((grads[w] / 3 for w in order), np.zeros(numel, np.float32)).tobytes()
+             for order in ((b"x", b"y", b"z"), (b"z", b"y", b"x"))}
+    assert len(set(naive.values())) == 2  # summed in arrival order, the bits would differ
+    results = set()
+    for order in ((b"x", b"y", b"z"), (b"z", b"y", b"x"), (b"y", b"z", b"x")):
+        torch.manual_seed(0)
+        rule = A2CRule(build_model(cfg, space, act), cfg, EnvInfo(space, act, None, None))
+        rule.slot_of = {b"x": 0, b"y": 1, b"z": 2}.__getitem__
+        for w in order:
+            rule.submit(w, Message(GRADIENTS, version=0, tensors={"grad": grads[w]},
+                                   body=Stats(steps=4).to_body()), 0.0, set(workers))
+        assert rule.version == 1
+        results.add(rule.params().tobytes())
+    assert len(results) == 1
+
+
 def venv(n: int = 3):
     return gym.vector.SyncVectorEnv(
         [lambda: CountEnv(3), lambda: gym.wrappers.TimeLimit(CountEnv(100), 4)] * (n // 2)

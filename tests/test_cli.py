@@ -44,12 +44,18 @@ def test_launch_help_lists_the_settings_the_algorithm_reads_and_no_others(capsys
 
 
 def test_launch_help_shows_the_preset_beside_the_default(capsys):
+    lr = ALGORITHMS["a3c"].defaults["lr"]  # the measured default, not the dataclass's 7e-4
+    assert lr != 7e-4
     text = " ".join(launch_help(capsys).split())  # argparse wraps lines
-    assert "(default: 0.0007; preset CartPole-v1/a3c: 0.01)" in text
+    assert f"(default: {lr}; preset CartPole-v1/a3c: 0.01)" in text
     text = " ".join(launch_help(capsys, "--env", "PongNoFrameskip-v4").split())
     assert "(default: 16; preset atari/a3c: 20)" in text  # --t-max
     text = " ".join(launch_help(capsys, "--no-preset").split())
-    assert "(default: 0.0007)" in text and "preset CartPole-v1/a3c" not in text
+    assert f"(default: {lr})" in text and "preset CartPole-v1/a3c" not in text
+    text = " ".join(launch_help(capsys, "--no-preset", "--defaults", "a3c-paper").split())
+    assert "(default: 0.0007)" in text
+    ppo = " ".join(launch_help(capsys, "--algo", "ppo", "--no-preset").split())
+    assert f"(default: {ALGORITHMS['ppo'].defaults['lr']})" in ppo
 
 
 def parse(*argv: str):
@@ -66,9 +72,15 @@ def test_precedence_defaults_preset_file_flags_with_their_sources(tmp_path):
     assert r.sources["lr"] == f"--config {cfg_file}" and r.sources["t_max"] == "flag"
     assert r.sources["envs_per_worker"] == "preset CartPole-v1/a3c"
     assert r.sources["gamma"] == "default" and r.sources["bind"] == "default"
+    assert r.sources["optimizer"] == "preset CartPole-v1/a3c"  # the paper's, under it
     r = resolved(parse("--no-preset"))
-    assert r.cfg.envs_per_worker == 8 and r.cfg.optim.lr == 7e-4
-    assert r.sources["envs_per_worker"] == "default"
+    assert r.cfg.envs_per_worker == 8 and r.cfg.optim.lr == ALGORITHMS["a3c"].defaults["lr"]
+    assert r.sources["envs_per_worker"] == "default" and r.sources["lr"] == "defaults a3c"
+    r = resolved(parse("--no-preset", "--defaults", "a3c-paper", "--norm-reward"))
+    assert r.cfg.optim.lr == 7e-4 and r.cfg.optim.rms_eps == 0.1 and r.cfg.model.norm_reward
+    assert r.sources["lr"] == "defaults a3c-paper" and r.sources["norm_reward"] == "flag"
+    with pytest.raises(SystemExit):  # argparse: --defaults must be one of its choices
+        parse("--defaults", "tuned")
 
 
 def test_resolved_yaml_round_trips_through_config_and_stdin(tmp_path):

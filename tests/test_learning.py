@@ -76,8 +76,9 @@ def test_pendulum_continuous_torque_reaches_minus_250(tmp_path, algo, budget):
     ("tests.multi_env:CopyBits", 7.6),  # about 107k; random: 4
 ])
 def test_multi_discrete_and_multi_binary_actions_are_learned(tmp_path, env, target):
-    s = launch(tmp_path, "--env", env, "--algo", "a3c", "--optimizer", "adam", "--lr", "1e-3",
-               "--gamma", "0.9", "--seed", "3", "--target-return", str(target),
-               "--total-steps", "600000", "--eval-episodes", "10")
+    s = launch(tmp_path, "--env", env, "--algo", "a3c", "--defaults", "a3c-paper",
+               "--optimizer", "adam", "--lr", "1e-3", "--gamma", "0.9", "--seed", "3",
+               "--target-return", str(target), "--total-steps", "600000", "--eval-episodes",
+               "10")
     assert s["solved"] and s["return_window"] >= target, s
     assert s["eval_return_mean"] >= target - 1.5, s

@@ -47,10 +47,11 @@ def test_a3c_learns_minatar_breakout(tmp_path):
 
 
 # The pixel actor-critic preset's settings, spelled out for the tests' own envs (a custom env
-# has no family preset)
-PIXEL_AC_FLAGS = ("--lstm", "--lstm-size", "256", "--envs-per-worker", "16", "--t-max", "5",
-                  "--rms-eps", "1e-5", "--max-grad-norm", "0.5", "--pixel-norm", "frame",
-                  "--seed", "1", "--eval-episodes", "0")
+# has no family preset), over the paper's settings as the preset is
+PIXEL_AC_FLAGS = ("--defaults", "a3c-paper", "--lstm", "--lstm-size", "256",
+                  "--envs-per-worker", "16", "--t-max", "5", "--rms-eps", "1e-5",
+                  "--max-grad-norm", "0.5", "--pixel-norm", "frame", "--seed", "1",
+                  "--eval-episodes", "0")
 
 
 @pytest.mark.parametrize("algo", ["a3c", "impala"])

@@ -11,7 +11,7 @@ import pytest
 from a3c.algorithms import ALGORITHMS, Algorithm, algorithm, load, register
 from a3c.config import GROUPS
 from a3c.errors import UserError
-from a3c.presets import preset_for
+from a3c.presets import paper_settings, preset_for
 from a3c.protocol import KINDS
 from envs import FAMILIES, Family, family_of, frame_stack, make_env, make_vec_env
 from envs.families import prefixed, register_family
@@ -73,7 +73,9 @@ def test_a_new_family_is_one_record(toy_family):
         assert obs.shape == (3, 1) and venv.metadata["episode_stats"] == "rewards"
     finally:
         venv.close()
-    assert preset_for("toy:short", "a3c") == ({"t_max": 3, "lr": 0.5}, "preset toy/a3c")
+    # a preset carries the paper's settings beneath its own (they were measured over them)
+    assert preset_for("toy:short", "a3c") == ({**paper_settings(), "t_max": 3, "lr": 0.5},
+                                              "preset toy/a3c")
     assert preset_for("toy:short", "ppo") == ({}, "")  # not pixel: no pixel preset under it
     assert frame_stack("toy:short", {"frame_stack": 4}) == 1
     with pytest.raises(UserError, match="bad --env-kwargs for toy:short"):
@@ -94,3 +96,17 @@ def test_pixel_families_get_the_pixel_presets_under_their_own():
             assert frame_stack(spec, {"frame_stack": 4}) == 1
     assert preset_for("PongNoFrameskip-v4", "a3c")[0]["t_max"] == 20  # atari's own, on top
     assert preset_for("VizdoomBasic-v1", "a3c")[0]["t_max"] == 5
+
+
+def test_measured_defaults_are_settings_their_algorithm_reads_and_the_paper_keeps_each():
+    from a3c.settings import SETTINGS
+
+    paper = paper_settings()
+    for record in ALGORITHMS.values():
+        for name in record.defaults:
+            assert record.reads(SETTINGS[name].group), (record.name, name)
+            assert paper[name] == SETTINGS[name].default  # the dataclass default, kept
+    base = ALGORITHMS["a3c"]
+    with pytest.raises(ValueError, match="does not read: \\['epochs'\\]"):
+        register(dataclasses.replace(base, name="a3c-with-epochs", defaults={"epochs": 3}))
+    assert "a3c-with-epochs" not in ALGORITHMS
