@@ -24,4 +24,4 @@ FAMILY = register_family(Family(
                    # the action (clipped to [-1, 1] before the env sees it) costs 0.1 a^2
                    "MountainCarContinuous-v0": (-0.1, 100.0), "FrozenLake-v1": (0.0, 1.0),
                    "FrozenLake8x8-v1": (0.0, 1.0), "CliffWalking-v1": (-100.0, -1.0),
-                   "Taxi-v3": (-10.0, 20.0)}))
+                   "Taxi-v3": (-10.0, 20.0), "Taxi-v4": (-10.0, 20.0)}))

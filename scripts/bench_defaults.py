@@ -3,18 +3,19 @@
 
 Every algorithm on every task of the suite it accepts, with no preset (``--no-preset``) and no
 flag but the env, the algorithm, a target and a budget (and ``--lstm`` for the memory tasks,
-which need it), each run as ``launch --workers 2`` would run it. Prints one row per run
-(solved, env steps, seconds of training, the final window of training returns) and, per
-algorithm, how many tasks it solved. ``--defaults NAME`` (or any launch flag after ``--``) is
-passed to every run, so other defaults are measured with the same budgets.
+which need it), each run as ``launch --workers 2`` would run it, and by default again with
+the baseline, ``--defaults a3c-paper`` (the A3C paper's settings), in the same run. Prints one
+row per run (solved, env steps, seconds of training, the final window of training returns)
+and, per algorithm, how many tasks each solved. Launch flags after ``--`` go to every run.
 
 The suite: CartPole-v1, Acrobot-v1, LunarLander-v3 (box2d extra), FrozenLake-v1 (not slippery
 and slippery), Pendulum-v1, MountainCarContinuous-v0, three memory tasks (tests/memory_env.py:
 Recall, TMaze, Count, with ``--lstm``) and a pixel toy (tests/dot_env.py). The budgets are env
 steps, with a time cap as a guard; a run that ends unsolved counts as not solved.
 
-    python scripts/bench_defaults.py                         # about an hour on 2 cores
-    python scripts/bench_defaults.py --tasks recall,tmaze --algos a3c,ppo -- --defaults a3c-paper
+    python scripts/bench_defaults.py                     # about two hours on 2 cores
+    python scripts/bench_defaults.py --baseline none     # the measured defaults only, 40 min
+    python scripts/bench_defaults.py --tasks recall,tmaze --algos a3c,ppo -- --gamma 0.9
 """
 
 from __future__ import annotations
@@ -89,11 +90,22 @@ def run_one(task: Task, algo: str, seed: int, extra: list[str]) -> dict:
             "window": s.get("return_window"), "run_dir": str(run_dir)}
 
 
+def show(r: dict) -> str:
+    if "error" in r:
+        return f"error: {r['error']}"
+    window = "-" if r["window"] is None else f"{r['window']:.2f}"
+    return (f"{'yes' if r['solved'] else 'no':<7}{r['env_steps']:>11,}{r['seconds']:>9.1f}"
+            f"{window:>10}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--tasks", default=",".join(t.name for t in TASKS))
     p.add_argument("--algos", default="a3c,a2c,ppo,impala,pg,dqn,qlearn")
     p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--baseline", default="a3c-paper",
+                   help="also run every cell with --defaults BASELINE, in this same run, and "
+                        "compare ('none': skip it, halving the time)")
     p.add_argument("--json", default="", help="also write every row to this file")
     p.add_argument("extra", nargs="*", help="launch flags for every run, after --")
     a = p.parse_args()
@@ -102,33 +114,37 @@ def main() -> None:
     if unknown:
         p.error(f"unknown tasks {unknown}; the suite: {', '.join(by_name)}")
     algos = a.algos.split(",")
+    kinds = ["measured"] + ([] if a.baseline == "none" else [a.baseline])
     rows = []
-    print(f"{'task':<24}{'algo':<8}{'seed':>5}  {'solved':<7}{'env steps':>11}{'seconds':>9}"
-          f"{'window':>10}", flush=True)
+    print(f"{'task':<24}{'algo':<8}{'seed':>5}  {'defaults':<11}{'solved':<7}{'env steps':>11}"
+          f"{'seconds':>9}{'window':>10}", flush=True)
     for name in a.tasks.split(","):
         task = by_name[name]
         for algo in (x for x in algos if x in task.algos):
             for seed in range(1, a.seeds + 1):
-                r = run_one(task, algo, seed, a.extra)
-                rows.append(r)
-                if "error" in r:
-                    print(f"{task.name:<24}{algo:<8}{seed:>5}  error: {r['error']}", flush=True)
-                    continue
-                window = "-" if r["window"] is None else f"{r['window']:.2f}"
-                print(f"{task.name:<24}{algo:<8}{seed:>5}  {'yes' if r['solved'] else 'no':<7}"
-                      f"{r['env_steps']:>11,}{r['seconds']:>9.1f}{window:>10}", flush=True)
-                if a.json:
-                    Path(a.json).write_text(json.dumps(rows, indent=1))
+                for kind in kinds:
+                    flags = [*a.extra] if kind == "measured" else ["--defaults", kind, *a.extra]
+                    r = {**run_one(task, algo, seed, flags), "defaults": kind}
+                    rows.append(r)
+                    print(f"{task.name:<24}{algo:<8}{seed:>5}  {kind:<11}{show(r)}", flush=True)
+                    if a.json:
+                        Path(a.json).write_text(json.dumps(rows, indent=1))
     print("\nsolved per algorithm (tasks it accepts; median seconds of the solved runs):")
-    for algo in algos:
-        mine = [r for r in rows if r["algo"] == algo]
-        if not mine:
-            continue
-        solved = [r for r in mine if r["solved"]]
-        secs = statistics.median(r["seconds"] for r in solved) if solved else 0.0
-        print(f"  {algo:<8}{len(solved):>3} of {len(mine):<3} ({secs:.1f} s)")
-    total = [r for r in rows if r["solved"]]
-    print(f"  all     {len(total):>3} of {len(rows)}")
+    for algo in [*algos, None]:
+        parts = []
+        for kind in kinds:
+            mine = [r for r in rows if r["defaults"] == kind and algo in (None, r["algo"])]
+            if not mine:
+                continue
+            solved = [r for r in mine if r["solved"]]
+            secs = statistics.median(r["seconds"] for r in solved) if solved else 0.0
+            parts.append(f"{kind} {len(solved)} of {len(mine)} ({secs:.1f} s)")
+        if parts:
+            print(f"  {algo or 'all':<8}" + "; ".join(parts))
+    if len(kinds) == 2:
+        ours, base = ([r for r in rows if r["defaults"] == k and r["solved"]] for k in kinds)
+        print(f"  solved, measured against {kinds[1]} in this run: {len(ours)} against "
+              f"{len(base)}" + (f" ({len(ours) / len(base):.1f}x)" if base else ""))
 
 
 if __name__ == "__main__":

@@ -14,9 +14,10 @@ from tests.memory_env import Count, Recall, TMaze
 
 RECALL = ("--env", "tests.memory_env:Recall", "--env-kwargs", '{"cues": 4, "delay": 4}')
 TARGET = 0.9
-# about three times the env steps each took to solve Recall (4 cues, 5 blank steps) in
-# scripts/bench_defaults.py: a3c 107k, a2c 200k, impala 159k, ppo 57k
-BUDGET = {"a3c": 300_000, "a2c": 600_000, "ppo": 200_000, "impala": 500_000}
+# about three times the env steps each took to solve the harder Recall of
+# scripts/bench_defaults.py (4 cues, 5 blank steps): a3c 107k-165k, a2c 200k, impala
+# 113k-159k, ppo 57k (a solved run stops at once, so only a failing one uses it all)
+BUDGET = {"a3c": 500_000, "a2c": 600_000, "ppo": 200_000, "impala": 500_000}
 
 
 def train(tmp_path, algo: str, *flags: str, steps: int) -> dict:
