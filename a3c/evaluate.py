@@ -70,8 +70,6 @@ def _play(stepper: Stepper, quota: np.ndarray, greedy: bool,
 
 def load_model(path: str, env: str | None = None) -> tuple[Model, Any, str]:
     """The model of a checkpoint (weights only), its TrainConfig and the file read."""
-    import torch
-
     from a3c.checkpoint import load_checkpoint
     from a3c.errors import UserError
     from a3c.models import build_model

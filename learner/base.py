@@ -128,7 +128,6 @@ class Barrier(Generic[T]):
         self.opened: float | None = None
         self.expected = 0  # until this many workers are live (once), wait for them
 
-
     def add(self, worker: bytes, item: T, now: float) -> None:
         if not self.members:
             self.opened = now
