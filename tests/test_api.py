@@ -20,7 +20,7 @@ from tests.test_readme import readme_files
 
 def test_train_solves_cartpole_and_its_policy_acts(tmp_path):
     result = train("CartPole-v1", "a3c", workers=2, seed=3, run_dir=str(tmp_path / "run"),
-                   target_return=300, eval_episodes=4)
+                   eval_episodes=4)  # to the preset's 475
     assert result.solved and result.run_dir == tmp_path / "run"
     assert result.summary["env_steps"] > 0 and result.summary["stop_reason"] == "target"
     assert result.checkpoint.is_file() and "solved" in result.output
@@ -32,12 +32,16 @@ def test_train_solves_cartpole_and_its_policy_acts(tmp_path):
     assert state is None and env.action_space.contains(action)
     batch, _ = policy.act(np.stack([obs] * 5), deterministic=True)
     assert batch.shape == (5,) and len(set(batch.tolist())) == 1  # the same obs, the mode
-    total, done = 0.0, False
-    while not done:
-        action, state = policy.act(obs, state, deterministic=True)
-        obs, reward, terminated, truncated, _ = env.step(action)
-        total, done = total + float(reward), terminated or truncated
-    assert total >= 200  # the trained policy balances the pole (a random one: about 22)
+    totals = []
+    for episode in range(3):
+        obs, _ = env.reset(seed=episode)
+        total, done, state = 0.0, False, None
+        while not done:
+            action, state = policy.act(obs, state, deterministic=True)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total, done = total + float(reward), terminated or truncated
+        totals.append(total)
+    assert sum(totals) / 3 >= 200, totals  # it balances the pole (a random policy: about 22)
     with pytest.raises(UserError, match="does not fit"):
         policy.act(np.zeros(3, np.float32))
 
