@@ -214,9 +214,9 @@ class Policy:
         import torch
 
         arr = np.asarray(obs)
-        single = arr.shape == tuple(self.observation_space.shape or ())
-        batch = arr[None] if single else arr
         expected = tuple(self.observation_space.shape or ())
+        single = arr.shape == expected
+        batch = arr[None] if single else arr
         if batch.shape[1:] != expected:
             raise UserError(f"observation of shape {arr.shape} does not fit this policy's "
                             f"{self.observation_space} (one observation, or a batch of them)")
