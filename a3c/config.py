@@ -285,7 +285,9 @@ class LearnerOptions:
 
     bind: str = opt("tcp://127.0.0.1:5555", "address the learner's ROUTER socket binds")
     run_dir: str = opt("", "run folder (default: runs/<env>-<algo>-<time>)")
-    resume: str = opt("", "continue the run in this run folder from its latest good checkpoint")
+    resume: str = opt("", "continue the run in this run folder from its latest good checkpoint; "
+                      "'auto' (with --run-dir DIR): resume DIR's run if it has one, else "
+                      "start one there")
     keys: str = opt("", "CURVE keys folder (a3c keys generate): encrypt, and admit only its "
                     "allowlisted workers")
     insecure: bool = opt(False, "allow binding a non-loopback address without --keys")

@@ -88,6 +88,7 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
             file_label: str = "", preset: bool = True) -> Resolved:
     """Resolve the layers; ``flags`` and ``file`` map flat names to raw values."""
     file = dict(file or {})
+    flags = _auto_resume({**file, **flags}, flags)
     given = {**file, **flags}
     layers: list[tuple[str, Mapping[str, Any]]] = []
     if given.get("resume"):
@@ -122,6 +123,23 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
                    for cls in (TrainConfig, LearnerOptions, LaunchOptions)
                    for name in settings_of(cls)}
     return out
+
+
+AUTO = "auto"
+
+
+def _auto_resume(given: Mapping[str, Any], flags: Mapping[str, Any]) -> Mapping[str, Any]:
+    """``--resume auto --run-dir DIR``: resume DIR's run if it has one (its config.yaml, with or
+    without checkpoints yet), else start a new run there. So one command line can be restarted
+    as it is (a container's restart policy, a requeued batch job) and never loses a run."""
+    if str(given.get("resume", "")) != AUTO:
+        return flags
+    folder = str(given.get("run_dir") or "")
+    if not folder:
+        raise UserError("--resume auto needs --run-dir DIR: the folder to resume, or to start "
+                        "the run in when it holds none")
+    holds = (Path(folder) / "config.yaml").is_file()
+    return {**flags, "resume": folder if holds else ""}
 
 
 def _check_file_values(file: Mapping[str, Any], label: str) -> None:

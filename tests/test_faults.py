@@ -143,3 +143,40 @@ def test_a2c_barrier_goes_on_when_a_worker_is_killed(tmp_path):
     log = (run_dir / "logs" / "learner.log").read_text()
     assert f"worker {status['workers'][0]['name']} disconnected" in log, log
     assert "forgot worker" not in log
+
+
+def test_resume_auto_starts_a_run_then_resumes_it_after_a_kill(tmp_path):
+    """The command a container restart policy (or a requeued batch job) runs again as it is:
+    the first start makes the run, the restart after a SIGKILL of the whole process group
+    resumes it from its checkpoint instead of refusing the folder or starting over."""
+    run_dir = tmp_path / "runs" / "job"
+    cmd = [*PY, "launch", "--workers", "1", "--plain", "--seed", "3", "--run-dir", str(run_dir),
+           "--resume", "auto", "--bind", f"tcp://127.0.0.1:{free_port()}",
+           "--target-return", "none", "--total-steps", "150000", "--checkpoint-every", "0.3"]
+    first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             cwd=ROOT, start_new_session=True)
+    try:
+        wait_until(lambda: len(checkpoint_entries(run_dir)) >= 2, 90, "two checkpoints")
+        os.killpg(first.pid, signal.SIGKILL)
+        first.wait(10)
+    finally:
+        if first.poll() is None:
+            os.killpg(first.pid, signal.SIGKILL)
+    assert not (run_dir / "summary.json").exists()  # killed, not finished
+    last = checkpoint_entries(run_dir)[-1]
+    again = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=180)
+    out = again.stdout + again.stderr
+    assert again.returncode == 0, out
+    summary = json.loads((run_dir / "summary.json").read_text())
+    # the newest checkpoint at the kill (a file written just before it may not be indexed yet)
+    resumed = Path(summary["resumed_from"])
+    assert resumed.parent == run_dir / "checkpoints" and resumed.name >= last["file"], out
+    assert summary["env_steps"] >= 150_000 and summary["updates"] > last["updates"]
+
+
+def test_resume_auto_needs_a_run_dir(tmp_path):
+    proc = subprocess.run([*PY, "launch", "--workers", "1", "--resume", "auto"],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "--resume auto needs --run-dir" in proc.stderr
+    assert not (tmp_path / "runs").exists()
