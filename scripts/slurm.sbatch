@@ -1,18 +1,30 @@
 #!/usr/bin/env bash
-# Slurm: one learner task on the first node, worker tasks on the others (srun), the learner's
-# address passed to the workers. Submit from the project folder with the venv active:
+# Slurm: one learner task on the first node, worker tasks on the others (one srun step per
+# worker node), the learner's address passed to the workers. Submit from the project folder
+# with the venv active:
 #
 #   sbatch --nodes=5 scripts/slurm.sbatch --env PongNoFrameskip-v4 --target-return 18
 #
 # Arguments go to `a3c learner`. WORKERS_PER_NODE (default: the node's CPUs - 1) and PORT
 # (default 5555) come from the environment. The learner binds every interface with CURVE keys
-# made for the job in $RUN_DIR/keys (RUN_DIR defaults to runs/slurm-$SLURM_JOB_ID); scancel
-# sends SIGTERM, on which the learner writes a final checkpoint and stops the workers.
+# made for the job in $RUN_DIR/keys (RUN_DIR defaults to runs/slurm-$SLURM_JOB_ID).
+#
+# - scancel sends SIGTERM: the learner writes a final checkpoint and stops the workers.
+# - The job is requeueable and the learner runs with `--resume auto`: a job requeued (by
+#   `scontrol requeue`, a node failure, or itself) starts again in the same run folder and
+#   resumes from its newest checkpoint, keeping its keys.
+# - Near the time limit Slurm sends the batch shell USR1 (--signal=B:USR1@120): the job requeues
+#   itself, as Sample Factory's Slurm scripts do, so a run longer than --time goes on in the
+#   next allocation. SELF_REQUEUE=0 turns that off.
+# - --no-kill: a worker node lost mid-job ends only its own step; the learner goes on with the
+#   workers it has left.
 #SBATCH --job-name=a3c
 #SBATCH --nodes=3
 #SBATCH --ntasks-per-node=1
 #SBATCH --time=12:00:00
-#SBATCH --signal=TERM@60
+#SBATCH --signal=B:USR1@120
+#SBATCH --requeue
+#SBATCH --no-kill
 set -euo pipefail
 
 PORT=${PORT:-5555}
@@ -32,25 +44,44 @@ echo "learner on $LEARNER:$PORT, $N_WORKER_NODES worker nodes x $WORKERS_PER_NOD
 
 srun --nodes=1 --ntasks=1 --nodelist="$LEARNER" \
     "$PY" -m a3c.cli learner --bind "tcp://0.0.0.0:$PORT" --keys "$RUN_DIR/keys" \
-    --run-dir "$RUN_DIR/run" "$@" > "$RUN_DIR/learner.log" 2>&1 &
+    --run-dir "$RUN_DIR/run" --resume auto "$@" >> "$RUN_DIR/learner.log" 2>&1 &
 LEARNER_PID=$!
 
-# each worker node runs WORKERS_PER_NODE workers, with key pairs by its task rank
-srun --nodes="$N_WORKER_NODES" --ntasks="$N_WORKER_NODES" --ntasks-per-node=1 \
-    --exclude="$LEARNER" bash -c '
-      first=$(( SLURM_PROCID * '"$WORKERS_PER_NODE"' ))
+# each worker node runs WORKERS_PER_NODE workers, with key pairs by its place in the node list;
+# one step per node, so losing a node ends that node's step only
+WORKER_PIDS=()
+for n in $(seq 1 "$N_WORKER_NODES"); do
+  first=$(( (n - 1) * WORKERS_PER_NODE ))
+  srun --nodes=1 --ntasks=1 --nodelist="${NODES[$n]}" bash -c '
       for i in $(seq 0 $(( '"$WORKERS_PER_NODE"' - 1 ))); do
-        k=$(( first + i ))
+        k=$(( '"$first"' + i ))
         '"$PY"' -m a3c.cli worker --connect "tcp://'"$LEARNER"':'"$PORT"'" \
             --keys "'"$RUN_DIR"'/keys" --key-name "worker-$k" --index "$k" \
-            > "'"$RUN_DIR"'/worker-$k.log" 2>&1 &
+            >> "'"$RUN_DIR"'/worker-$k.log" 2>&1 &
       done
       wait' &
-WORKERS_PID=$!
+  WORKER_PIDS+=($!)
+done
 
-trap 'kill -TERM $LEARNER_PID 2>/dev/null; wait $LEARNER_PID; kill -TERM $WORKERS_PID 2>/dev/null' TERM INT
-wait "$LEARNER_PID"
-status=$?
-wait "$WORKERS_PID" || true
-echo "learner exited with $status; run folder $RUN_DIR/run"
+stop_all() {
+  kill -TERM "$LEARNER_PID" 2>/dev/null || true
+  wait "$LEARNER_PID" || true
+  kill -TERM "${WORKER_PIDS[@]}" 2>/dev/null || true
+}
+requeue_self() {
+  echo "time limit near: requeueing job $SLURM_JOB_ID (the run resumes from $RUN_DIR/run)"
+  scontrol requeue "$SLURM_JOB_ID"
+}
+trap 'stop_all' TERM INT
+if [ "${SELF_REQUEUE:-1}" = 1 ]; then trap 'requeue_self' USR1; else trap 'stop_all' USR1; fi
+
+# `wait` returns early when a trapped signal arrives: keep waiting for the learner itself
+status=0
+while true; do
+  wait "$LEARNER_PID" && status=0 || status=$?
+  kill -0 "$LEARNER_PID" 2>/dev/null || break
+done
+kill -TERM "${WORKER_PIDS[@]}" 2>/dev/null || true
+wait || true
+echo "learner exited with $status; run folder $RUN_DIR/run (restart ${SLURM_RESTART_COUNT:-0})"
 exit "$status"
