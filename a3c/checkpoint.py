@@ -61,9 +61,22 @@ def content_digest(payload: Any) -> str:
     return h.hexdigest()
 
 
+def on_cpu(x: Any) -> Any:
+    """``x`` with every tensor in it on the CPU (a GPU learner's state, saved so that any
+    machine loads it)."""
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu()
+    if isinstance(x, dict):
+        return {k: on_cpu(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return type(x)(on_cpu(v) for v in x)
+    return x
+
+
 def encode_checkpoint(payload: dict[str, Any]) -> bytes:
     """The bytes of a checkpoint file: ``payload`` with its content digest inside."""
     buf = io.BytesIO()
+    payload = on_cpu(payload)
     torch.save({**payload, DIGEST: content_digest(payload)}, buf)
     return buf.getvalue()
 

@@ -298,6 +298,10 @@ class LearnerOptions:
                               "many workers have joined (at most --sync-timeout after the "
                               "first payload), so a seeded run does not depend on which "
                               "worker started first; launch sets it to --workers", minimum=0)
+    device: str = opt("cpu", "where the learner's model, optimizer and updates run: cpu, "
+                      "cuda, cuda:N, or auto (cuda when there is one); workers act on the CPU "
+                      "either way. A GPU pays for learner-side work (dqn, ppo, impala), not "
+                      "for applying a3c/a2c gradients")
     wandb: str = opt("", "also send the metrics, config and summary to this Weights & Biases "
                      "project (pip install 'a3c-zmq[wandb]'; WANDB_MODE=offline keeps them in "
                      "the run folder)")

@@ -225,8 +225,8 @@ class ActorCritic(nn.Module):
         """Zero LSTM state for ``n`` envs (None without a core)."""
         if self.core is None:
             return None
-        h = self.core.hidden_size
-        return torch.zeros(n, h), torch.zeros(n, h)
+        h, device = self.core.hidden_size, self.core.weight_ih.device
+        return torch.zeros(n, h, device=device), torch.zeros(n, h, device=device)
 
     def step(self, obs: torch.Tensor, state: State) -> tuple[torch.Tensor, torch.Tensor, State]:
         """One time step for a batch of envs: scores [N, P] (the head's distribution

@@ -121,8 +121,8 @@ class RunningNorm(nn.Module):
         p_mean: nn.Parameter = getattr(self, f"{kind}_mean")
         p_var: nn.Parameter = getattr(self, f"{kind}_var")
         n_a = float(count)
-        mean_a = p_mean.detach().double().numpy()
-        m2_a = p_var.detach().double().numpy() * n_a
+        mean_a = p_mean.detach().double().cpu().numpy()
+        m2_a = p_var.detach().double().cpu().numpy() * n_a
         n_t, mean_t, m2_t = merge_moments(n_a, mean_a, m2_a, n, mean, m2)
         count.fill_(n_t)
         p_mean.copy_(torch.from_numpy(mean_t))

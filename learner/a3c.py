@@ -47,7 +47,7 @@ class A3CRule(Rule):
             return Applied(False, staleness, reason="future")
         if staleness > self.cfg.ac.max_staleness:
             return Applied(False, staleness, reason="stale")
-        np.copyto(self.flat.grad_numpy(), grad)
+        self.flat.set_grad(grad)
         norm, lr = self.step(progress)
         self.version += 1
         return Applied(True, staleness, norm, lr)
@@ -84,11 +84,11 @@ class A2CRule(A3CRule):
         if not self.barrier.due(live, time.monotonic() if now is None else now):
             return Outcome()
         members = self.barrier.take(self.slot_of)
-        grad = self.flat.grad_numpy()
-        grad[:] = 0.0
         total = sum(w for _, w in members.values())
+        grad = np.zeros(self.numel, np.float32)
         for g, w in members.values():
             grad += g * (w / total)
+        self.flat.set_grad(grad)
         norm, _ = self.step(progress)
         self.version += 1
         return Outcome(release=list(members), updates=1, staleness=[0] * len(members),

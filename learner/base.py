@@ -43,15 +43,18 @@ class Rule:
     algorithm's record (a3c.algorithms); the record also names the payload kind the socket
     loop hands it."""
 
+    host_only = False  # True: the rule works on numpy views of the parameters (no GPU)
+
     def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
         self.model = model
         self.cfg = cfg
         self.env = env
         self.flat = FlatParams(model)
+        self.device = self.flat.device  # the model's (the learner moves it before building us)
         o = cfg.optim
         self.optimizer = make_optimizer(o.optimizer, self.flat.numel, rms_alpha=o.rms_alpha,
                                         rms_eps=o.rms_eps, adam_eps=o.adam_eps,
-                                        rms_eps_inside=o.rms_eps_inside)
+                                        rms_eps_inside=o.rms_eps_inside, device=self.device)
         self.version = 0
         # a worker's slot (the learner's roster sets it): synchronous rules combine their
         # members in slot order, so a seeded run sums in the same order every time
@@ -90,6 +93,11 @@ class Rule:
         if isinstance(barrier, Barrier):
             barrier.expected = n
 
+    def tensor(self, x: np.ndarray) -> torch.Tensor:
+        """A payload's array as a tensor on the learner's device."""
+        t = torch.from_numpy(np.ascontiguousarray(x))
+        return t if self.device.type == "cpu" else t.to(self.device, non_blocking=True)
+
     def step(self, progress: float) -> tuple[float, float]:
         """Clip the gradient in the flat buffer and take one optimizer step; (norm, lr)."""
         norm = clip_grad_norm(self.flat.grad, self.cfg.optim.max_grad_norm)
@@ -103,7 +111,7 @@ class Rule:
                 "version": self.version}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.model.load_state_dict(state["model"])
+        self.model.load_state_dict(state["model"])  # copies onto the model's device
         self.optimizer.load_state_dict(state["optimizer"])
         self.version = int(state["version"])
 

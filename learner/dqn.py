@@ -88,17 +88,17 @@ class DQNRule(Rule):
 
     def learn_step(self, progress: float) -> dict[str, float]:
         b = self.replay.sample(self.cfg.dqn.batch_size, self.beta(progress))
-        obs, next_obs = torch.from_numpy(b.obs), torch.from_numpy(b.next_obs)
-        q = self.q.q_values(obs).gather(-1, torch.from_numpy(b.actions)[:, None]).squeeze(-1)
+        obs, next_obs = self.tensor(b.obs), self.tensor(b.next_obs)
+        q = self.q.q_values(obs).gather(-1, self.tensor(b.actions)[:, None]).squeeze(-1)
         with torch.no_grad():
-            y = double_dqn_target(torch.from_numpy(b.returns), torch.from_numpy(b.discounts),
+            y = double_dqn_target(self.tensor(b.returns), self.tensor(b.discounts),
                                   self.q.q_values(next_obs), self.target.q_values(next_obs))
-        weights = torch.from_numpy(b.weights)
+        weights = self.tensor(b.weights)
         loss = (weights * F.smooth_l1_loss(q, y, reduction="none")).mean()
         self.flat.zero_grad()
         loss.backward()
         norm, _ = self.step(progress)
-        self.replay.update_priorities(b.slots, (y - q).detach().numpy())
+        self.replay.update_priorities(b.slots, (y - q).detach().cpu().numpy())
         self.learner_steps += 1
         if self.learner_steps % self.cfg.dqn.target_update == 0:
             self._update_target()
@@ -134,6 +134,7 @@ class DQNRule(Rule):
 
 
 class QLearnRule(Rule):
+    host_only = True  # the table is a numpy view of the flat parameters
     def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
         super().__init__(model, cfg, env)
         self.n_states = n_discrete(env.observation_space, "qlearn's observation space")

@@ -48,24 +48,24 @@ class ImpalaRule(Rule):
         version."""
         cfg = self.cfg
         t_len, n = ro["mask"].shape
-        obs = torch.from_numpy(np.concatenate([ro["obs"], ro["last_obs"][None]]))
-        mask = torch.from_numpy(ro["mask"])
-        keep = torch.cat([mask, torch.ones(1, n)])  # the state after the last step is unused
-        state = (torch.from_numpy(ro["h0"]), torch.from_numpy(ro["c0"])) \
-            if self.ac.recurrent else None
+        obs = self.tensor(np.concatenate([ro["obs"], ro["last_obs"][None]]))
+        mask = self.tensor(ro["mask"])
+        # the state after the last step is unused
+        keep = torch.cat([mask, torch.ones(1, n, device=mask.device)])
+        state = (self.tensor(ro["h0"]), self.tensor(ro["c0"])) if self.ac.recurrent else None
         scores, values = self.ac.unroll(obs, state, keep)  # [T+1, N, P], [T+1, N]
         head = self.ac.policy
         scores = scores[:-1].reshape(t_len * n, -1)
-        actions = torch.from_numpy(ro["actions"]).reshape(t_len * n, *head.spec.shape)
+        actions = self.tensor(ro["actions"]).reshape(t_len * n, *head.spec.shape)
         logp = head.log_prob(scores, actions)
         with torch.no_grad():
-            log_rhos = (logp.reshape(t_len, n) - torch.from_numpy(ro["logp"])).numpy()
-            v = values.detach().numpy()
+            log_rhos = (logp.reshape(t_len, n) - self.tensor(ro["logp"])).cpu().numpy()
+            v = values.detach().cpu().numpy()
         vs, adv = vtrace(log_rhos, ro["rewards"], v[:-1], v[1:], ro["terminated"], ro["dones"],
                          cfg.gamma, cfg.vtrace.rho_bar, cfg.vtrace.c_bar)
         loss, stats = actor_critic_loss(
             logp, head.entropy(scores), values[:-1].reshape(-1),
-            torch.from_numpy(adv).reshape(-1), torch.from_numpy(vs).reshape(-1),
+            self.tensor(adv).reshape(-1), self.tensor(vs).reshape(-1),
             mask.reshape(-1), cfg.ac.value_coef, cfg.ac.entropy_coef)
         stats.update(head.describe(scores))
         self.flat.zero_grad()

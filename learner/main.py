@@ -4,6 +4,7 @@ up here."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -57,6 +58,33 @@ def log(text: str) -> None:
         pass
 
 
+def learner_device(name: str, algo: str, host_only: bool) -> torch.device:
+    """--device: 'cpu', 'cuda', 'cuda:N' or 'auto' (a GPU when there is one and the rule can
+    use it)."""
+    text = name.strip().lower()
+    if text == "auto":
+        text = "cuda" if torch.cuda.is_available() and not host_only else "cpu"
+    try:
+        device = torch.device(text)
+    except RuntimeError:
+        raise UserError(f"--device {name!r}: expected cpu, cuda, cuda:N or auto") from None
+    if device.type not in ("cpu", "cuda"):
+        raise UserError(f"--device {name!r}: expected cpu, cuda, cuda:N or auto")
+    if device.type == "cuda":
+        if host_only:
+            raise UserError(f"--device {name}: {algo}'s table is updated in place on the CPU; "
+                            "use --device cpu (or auto)")
+        if not torch.cuda.is_available():
+            built = f"CUDA {torch.version.cuda}" if torch.version.cuda else "the CPU only"
+            raise UserError(f"--device {name}: no CUDA GPU here (this torch "
+                            f"{torch.__version__} is built for {built}); use --device cpu "
+                            "or auto")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise UserError(f"--device {name}: there are {torch.cuda.device_count()} GPUs "
+                            f"(cuda:0 .. cuda:{torch.cuda.device_count() - 1})")
+    return device
+
+
 def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
     """Serve one run to its end; returns the process exit code."""
     configure_torch()
@@ -66,10 +94,14 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
     algo = algorithm(cfg.algo)
     info = env_info(cfg.env, cfg.env_kwargs)
     target = resolve_target(cfg.stop.target_return, info.reward_threshold)
+    rule_class: type[Rule] = load(algo.rule)
+    device = learner_device(opts.device, cfg.algo, rule_class.host_only)
     model = build_model(cfg, info.observation_space, info.action_space)
     signature = model_signature(model, signature_extra(cfg, info.observation_space,
                                                        info.action_space))
-    rule: Rule = load(algo.rule)(model, cfg, info)
+    rule = rule_class(model.to(device), cfg, info)
+    if device.type != "cpu":
+        log(f"learner device: {device} ({torch.cuda.get_device_name(device)})")
     restored: Restored | None = None
     if opts.resume:
         folder = RunDir(Path(opts.resume))
@@ -231,8 +263,11 @@ def _final_evaluation(run: LearnerRun, server: LearnerServer) -> list[float]:
             if time.monotonic() - reporter.last_status >= 0.5:
                 reporter.write_status()
 
-        run.rule.model.eval()
-        share.results = evaluate_episodes(run.rule.model, cfg.env, missing, seed=share.seed,
+        model = run.rule.model
+        if run.rule.device.type != "cpu":  # the envs are on the CPU: so is the evaluated copy
+            model = copy.deepcopy(model).cpu()
+        model.eval()
+        share.results = evaluate_episodes(model, cfg.env, missing, seed=share.seed,
                                           env_kwargs=cfg.env_kwargs,
                                           greedy=cfg.stop.eval_greedy, tick=tick)
         server.evaluator.current = None

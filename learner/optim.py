@@ -23,13 +23,14 @@ class SharedRMSProp:
     """RMSProp with epsilon inside the square root, as in the A3C paper (and TensorFlow's), or
     outside it (``eps_inside=False``: ``d / (sqrt(g) + eps)``, as ``torch.optim.RMSprop``)."""
 
-    def __init__(self, numel: int, alpha: float, eps: float, eps_inside: bool = True):
+    def __init__(self, numel: int, alpha: float, eps: float, eps_inside: bool = True,
+                 device: torch.device | None = None):
         self.alpha = alpha
         self.eps = eps
         self.eps_inside = eps_inside
-        self.square_avg = torch.zeros(numel)
+        self.square_avg = torch.zeros(numel, device=device)
         self.steps = 0
-        self._tmp = torch.empty(numel)
+        self._tmp = torch.empty(numel, device=device)
 
     def step(self, param: torch.Tensor, grad: torch.Tensor, lr: float) -> None:
         self.square_avg.mul_(self.alpha).addcmul_(grad, grad, value=1.0 - self.alpha)
@@ -51,13 +52,14 @@ class SharedRMSProp:
 class Adam:
     """Adam with bias correction (betas 0.9, 0.999)."""
 
-    def __init__(self, numel: int, eps: float, betas: tuple[float, float] = (0.9, 0.999)):
+    def __init__(self, numel: int, eps: float, betas: tuple[float, float] = (0.9, 0.999),
+                 device: torch.device | None = None):
         self.beta1, self.beta2 = betas
         self.eps = eps
-        self.exp_avg = torch.zeros(numel)
-        self.exp_avg_sq = torch.zeros(numel)
+        self.exp_avg = torch.zeros(numel, device=device)
+        self.exp_avg_sq = torch.zeros(numel, device=device)
         self.steps = 0
-        self._tmp = torch.empty(numel)
+        self._tmp = torch.empty(numel, device=device)
 
     def step(self, param: torch.Tensor, grad: torch.Tensor, lr: float) -> None:
         self.steps += 1
@@ -82,8 +84,9 @@ Optimizer = SharedRMSProp | Adam
 
 
 def make_optimizer(name: str, numel: int, *, rms_alpha: float, rms_eps: float,
-                   adam_eps: float, rms_eps_inside: bool = True) -> Optimizer:
-    """The learner's optimizer by name ('rmsprop' or 'adam')."""
+                   adam_eps: float, rms_eps_inside: bool = True,
+                   device: torch.device | None = None) -> Optimizer:
+    """The learner's optimizer by name ('rmsprop' or 'adam'), its statistics on ``device``."""
     if name == "adam":
-        return Adam(numel, adam_eps)
-    return SharedRMSProp(numel, rms_alpha, rms_eps, rms_eps_inside)
+        return Adam(numel, adam_eps, device=device)
+    return SharedRMSProp(numel, rms_alpha, rms_eps, rms_eps_inside, device=device)

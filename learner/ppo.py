@@ -85,9 +85,9 @@ class PPORule(Rule):
         next_values = np.concatenate([values[1:], cat["last_value"][None]], 0)
         adv = gae(cat["rewards"], values, next_values, cat["terminated"], cat["dones"],
                   cfg.gamma, cfg.ac.gae_lambda)
-        t = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in cat.items()}
-        t["adv"] = torch.from_numpy(adv)
-        t["returns"] = torch.from_numpy(adv + values)
+        t = {k: self.tensor(v) for k, v in cat.items()}
+        t["adv"] = self.tensor(adv)
+        t["returns"] = self.tensor(adv + values)
         t_len, n = values.shape
         sums: dict[str, list[float]] = defaultdict(list)
         kl_coef = self.kl_coef if ppo.kl_penalty else None
@@ -122,7 +122,7 @@ class PPORule(Rule):
                 progress: float) -> dict[str, float]:
         """One minibatch: the PPO loss, its gradient, one optimizer step."""
         cfg, ppo = self.cfg, self.cfg.ppo
-        ix = torch.from_numpy(idx)
+        ix = self.tensor(idx)
         if self.ac.recurrent:
             def pick(x: torch.Tensor) -> torch.Tensor:
                 return x[:, ix].reshape(-1, *x.shape[2:])
