@@ -52,19 +52,41 @@ FLOAT16_MAX = float(np.finfo(np.float16).max)
 
 
 def to_wire(arr: np.ndarray, dtype: str) -> tuple[np.ndarray, str]:
-    """A float32 array as it travels in ``dtype``: (buffer array, dtype label)."""
-    if dtype == "float16":
-        return np.clip(arr, -FLOAT16_MAX, FLOAT16_MAX).astype(np.float16), "float16"
-    if dtype == "bfloat16":
-        bits = np.ascontiguousarray(arr, dtype=np.float32).view(np.uint32)
-        rounded = bits + (np.uint32(0x7FFF) + ((bits >> np.uint32(16)) & np.uint32(1)))
-        return (rounded >> np.uint32(16)).astype(np.uint16), "bfloat16"
+    """A float32 array as it travels in ``dtype``: (buffer array, dtype label). torch casts
+    (vectorized; numpy's float16 conversion is scalar code, 3-6x slower on a Pong model), with
+    the same round-to-nearest-even bits."""
+    if dtype in ("float16", "bfloat16"):
+        import torch
+
+        t = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float32))
+        if dtype == "float16":
+            return t.clamp(-FLOAT16_MAX, FLOAT16_MAX).to(torch.float16).numpy(), "float16"
+        return t.to(torch.bfloat16).view(torch.int16).numpy().view(np.uint16), "bfloat16"
     return arr, arr.dtype.name
+
+
+def _read_only_tensor(raw: np.ndarray) -> Any:
+    """A tensor over a received (read-only) buffer, only ever read: torch warns that it cannot
+    mark such a tensor read-only, which is what it is used as here."""
+    import warnings
+
+    import torch
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.from_numpy(np.ascontiguousarray(raw))
 
 
 def from_bfloat16(raw: np.ndarray) -> np.ndarray:
     """uint16 bfloat16 bits to float32."""
-    return (raw.astype(np.uint32) << np.uint32(16)).view(np.float32)
+    import torch
+
+    return _read_only_tensor(raw.view(np.int16)).view(torch.bfloat16).float().numpy()
+
+
+def from_float16(raw: np.ndarray) -> np.ndarray:
+    """float16 to float32."""
+    return _read_only_tensor(raw).float().numpy()
 
 MAX_HEADER_BYTES = 1 << 20
 MAX_TENSORS = 64
@@ -206,7 +228,7 @@ def _tensor(spec: Any, view: memoryview) -> tuple[str, np.ndarray]:
     else:
         arr = np.frombuffer(view, dtype=dtype).reshape(shape)
         if name in WIRE_CAST and dtype == "float16":
-            arr = arr.astype(np.float32)
+            arr = from_float16(arr)
     if dtype in FLOAT_DTYPES and arr.size and not np.isfinite(arr).all():
         raise ProtocolError("nonfinite", f"{name!r} holds NaN or Inf")
     return name, arr
