@@ -114,6 +114,10 @@ def train(env: str | Callable[..., Any] = "CartPole-v1", algo: str = "a3c", work
                              "plain": True, **settings}
     file = file_settings(load_yaml(config), config) if config else None
     resolved = resolve(flags, file=file, file_label=config or "", preset=preset)
+    if resolved.launch.backend != "local":
+        raise UserError(f"train() runs its processes on this machine; for backend="
+                        f"{resolved.launch.backend!r} use `launch --backend "
+                        f"{resolved.launch.backend}`")
     launcher = Launcher(resolved)
     out = _Tee(sys.stdout if verbose else None)
     handlers = _signal_handlers()

@@ -309,9 +309,14 @@ def cmd_config(ns: argparse.Namespace) -> int:
 
 
 def cmd_launch(ns: argparse.Namespace) -> int:
+    r = resolved(ns)
+    if r.launch.backend == "ray":
+        from a3c.ray_backend import launch_ray
+
+        return launch_ray(r)
     from a3c.launcher import launch
 
-    return launch(resolved(ns))
+    return launch(r)
 
 
 def cmd_eval(ns: argparse.Namespace) -> int:

@@ -336,3 +336,11 @@ class LaunchOptions:
     workers: int = opt(2, "worker processes to start", minimum=1)
     max_restarts: int = opt(10, "give up after this many worker restarts", minimum=0)
     plain: bool = opt(False, "print plain status lines instead of a live table")
+    backend: str = opt("local", "where the processes run: local (this machine's processes) or "
+                       "ray (the learner and each worker as Ray actors across a Ray cluster; "
+                       "pip install 'a3c-zmq[ray]')", choices=("local", "ray"))
+    ray_address: str = opt("", "--backend ray: the cluster to join (host:port of its head, "
+                           "'auto', or ray://host:10001); empty starts Ray on this machine")
+    ray_strategy: str = opt("SPREAD", "--backend ray: how the placement group lays the actors "
+                            "out (SPREAD: across nodes where it can; PACK; STRICT_SPREAD)",
+                            choices=("SPREAD", "PACK", "STRICT_SPREAD", "STRICT_PACK"))

@@ -1,0 +1,121 @@
+"""``launch --backend ray`` on a real local Ray cluster of two nodes (``ray start --head`` and a
+second ``ray start --address``, each with its own raylet): the learner and the workers are Ray
+actors placed across both nodes, the training traffic is ZeroMQ with CURVE, and the run solves
+CartPole. A worker actor killed mid-run is restarted by Ray and rejoins."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import ROOT, free_port
+
+pytestmark = pytest.mark.slow
+
+ray = pytest.importorskip("ray", reason="the ray extra is not installed (pip install -e '.[ray]')")
+
+RAY = str(Path(sys.executable).with_name("ray"))
+
+
+def ray_cli(*args: str, env: dict, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([RAY, *args], env=env, capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+@pytest.fixture(scope="module")
+def ray_cluster(tmp_path_factory):
+    if shutil.which(RAY) is None:
+        pytest.skip(f"no ray command beside {sys.executable}")
+    temp = tmp_path_factory.mktemp("ray")
+    port = free_port()
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": str(temp)}
+    common = ["--num-cpus", "2", "--disable-usage-stats", "--include-log-monitor=false"]
+    head = ray_cli("start", "--head", f"--port={port}", "--include-dashboard=false",
+                   f"--temp-dir={temp}", *common, env=env)
+    assert head.returncode == 0, head.stdout + head.stderr
+    address = f"127.0.0.1:{port}"
+    try:
+        second = ray_cli("start", f"--address={address}", *common, env=env)
+        assert second.returncode == 0, second.stdout + second.stderr
+        deadline = time.monotonic() + 60
+        while True:
+            probe = subprocess.run(
+                [sys.executable, "-c", "import ray; ray.init(address='" + address + "', "
+                 "logging_level='ERROR'); print(len([n for n in ray.nodes() if n['Alive']]))"],
+                env=env, capture_output=True, text=True, timeout=120)
+            if probe.stdout.strip().endswith("2"):
+                break
+            assert time.monotonic() < deadline, probe.stdout + probe.stderr
+            time.sleep(1)
+        yield address, env
+    finally:
+        ray_cli("stop", "--force", env=env)
+
+
+def test_launch_on_a_two_node_ray_cluster_solves_cartpole(ray_cluster, tmp_path):
+    address, env = ray_cluster
+    run_dir = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "a3c.cli", "launch", "--backend", "ray", "--ray-address", address,
+         "--workers", "2", "--env", "CartPole-v1", "--target-return", "475", "--seed", "1",
+         "--total-steps", "3000000", "--run-dir", str(run_dir)],
+        env=env, capture_output=True, text=True, timeout=400, cwd=ROOT)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    assert "launch: ray: 2 node(s) in use" in out, out  # SPREAD put actors on both nodes
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["solved"] and summary["rejected"] == {}, summary
+    log = (run_dir / "logs" / "learner.log").read_text()
+    # both workers joined over the wire, with the run's CURVE keys (the learner bound 0.0.0.0)
+    assert len(set(re.findall(r"worker (ray-worker-\d) joined", log))) == 2, log
+    assert "without authentication" not in log
+
+
+def test_a_missing_cluster_is_one_line(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "a3c.cli", "launch", "--backend", "ray", "--ray-address",
+         f"127.0.0.1:{free_port()}", "--workers", "1", "--run-dir", str(tmp_path / "r")],
+        capture_output=True, text=True, timeout=120, cwd=ROOT,
+        env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr and "--ray-address" in proc.stderr, proc.stderr
+
+
+def test_a_killed_worker_actor_is_restarted_by_ray_and_rejoins(ray_cluster, tmp_path):
+    address, env = ray_cluster
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "a3c.cli", "launch", "--backend", "ray", "--ray-address", address,
+         "--workers", "2", "--env", "CartPole-v1", "--target-return", "none", "--seed", "2",
+         "--total-steps", "1500000", "--run-dir", str(run_dir)],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    try:
+        log = run_dir / "logs" / "learner.log"
+        deadline = time.monotonic() + 180
+        while "ray-worker-1 joined" not in (log.read_text() if log.exists() else ""):
+            assert time.monotonic() < deadline and proc.poll() is None, "no worker joined"
+            time.sleep(0.5)
+        # the worker actor's process (a Ray worker running WorkerActor), not its child
+        found = subprocess.run(["pgrep", "-f", "ray::WorkerActor"], capture_output=True,
+                               text=True).stdout.split()
+        assert len(found) == 2, found
+        os.kill(int(found[0]), 9)
+        out, _ = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "total_steps" and summary["env_steps"] >= 1_500_000
+    text = log.read_text()
+    # one of the two names joined a second time: the restarted actor's new process
+    joins = re.findall(r"worker (ray-worker-\d) (?:joined|rejoined)", text)
+    assert len(joins) >= 3 and len(set(joins)) == 2, text
