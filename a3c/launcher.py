@@ -33,7 +33,7 @@ from typing import IO, Any
 from a3c.config import WorkerOptions
 from a3c.errors import UserError
 from a3c.resolve import DEFAULT, FLAG, Resolved
-from a3c.runs import RunDir, default_run_dir, read_json
+from a3c.runs import RunDir, default_run_dir, is_process, read_json
 from a3c.settings import to_argv
 from a3c.status import plain_line, rich_table
 from a3c.transport import check_bindable
@@ -191,9 +191,12 @@ class Launcher:
             while self.learner.alive():
                 now = time.monotonic()
                 status = read_json(self.run.status)
-                if isinstance(status, dict) and self.learner.proc is not None \
-                        and status.get("pid") != self.learner.proc.pid:
-                    status = None  # a previous learner's (a resumed run): not ours yet
+                if isinstance(status, dict) and self.learner.proc is not None and (
+                        status.get("pid") != self.learner.proc.pid
+                        or not is_process(status["pid"], status.get("pid_start"))):
+                    # a previous learner's (a resumed run, or a restarted container's, whose
+                    # learner has the same pid again): not ours yet
+                    status = None
                 self.listened = self.listened or status is not None
                 self._restart_workers(now, status if isinstance(status, dict) else {})
                 if isinstance(status, dict):

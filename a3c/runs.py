@@ -109,6 +109,34 @@ class RunDir:
         atomic_write(self.config, config_yaml.encode())
 
 
+def process_start(pid: int) -> int | None:
+    """When process ``pid`` started (clock ticks since boot, /proc/PID/stat field 22), or None
+    where that cannot be read. A pid and its start time name one process: a container that
+    restarts reuses its pids (its learner is pid 7 again), and a host reuses them in time."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return int(stat.rsplit(")", 1)[1].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def is_process(pid: object, start: object) -> bool:
+    """True if ``pid`` is a live process and, when ``start`` is given, the one that started
+    then (not a later process given the same pid)."""
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    now = process_start(pid)
+    if now is None:  # no /proc: whether the pid is live at all
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+        return True
+    return start is None or start == now
+
+
 LOCK = "learner.lock"
 LOCK_FRESH_S = 30.0  # a lock held on another host counts as live if refreshed this recently
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from a3c.metrics import COLUMNS, REJECT_COUNTERS, MetricsLogger
-from a3c.runs import write_json
+from a3c.runs import process_start, write_json
 from a3c.status import plain_line
 from learner.base import Outcome
 from learner.evaluation import Evaluation, Evaluator
@@ -20,6 +20,7 @@ from learner.roster import Roster
 from learner.run import LearnerRun
 
 STATUS_EVERY_S = 0.5
+PID_START = process_start(os.getpid())  # with the pid, names this process (pids get reused)
 LINE_EVERY_S = 10.0
 
 
@@ -161,7 +162,7 @@ class Reporter:
         ev = self.evaluator.current
         return {
             "run_id": run.run_id, "state": self.state, "endpoint": self.endpoint,
-            "pid": os.getpid(), "host": socket.gethostname(),
+            "pid": os.getpid(), "pid_start": PID_START, "host": socket.gethostname(),
             "algo": cfg.algo, "env": cfg.env,
             "wall_s": round(run.wall_s(), 3), "env_steps": c.env_steps,
             "updates": c.updates, "version": run.rule.version, "episodes": c.episodes,

@@ -74,6 +74,7 @@ def test_a_learner_that_fails_to_start_leaves_no_run_folder(tmp_path):
 
 def test_a_joining_worker_waits_for_a_live_learner_of_its_run_folder(tmp_path):
     from a3c.errors import UserError
+    from a3c.runs import process_start
     from workers.worker import await_learner
 
     run = tmp_path / "run"
@@ -85,8 +86,19 @@ def test_a_joining_worker_waits_for_a_live_learner_of_its_run_folder(tmp_path):
     (run / "status.json").write_text(json.dumps(status))
     with pytest.raises(UserError, match="no learner listened"):
         await_learner(str(run), 0.3, lambda text: None)
-    (run / "status.json").write_text(json.dumps({**status, "pid": os.getpid()}))
-    assert await_learner(str(run), 0.3, lambda text: None) == ("tcp://127.0.0.1:5999", "abc")
+    # a restarted container's old learner had the same pid as a live process now: its start
+    # time tells them apart (the restarted container's workers joined the dead learner's port)
+    started = process_start(os.getpid())
+    assert started is not None
+    (run / "status.json").write_text(json.dumps({**status, "pid": os.getpid(),
+                                                 "pid_start": started - 1}))
+    with pytest.raises(UserError, match="no learner listened"):
+        await_learner(str(run), 0.3, lambda text: None)
+    for start in (started, None):  # the live process itself (or a status without the field)
+        (run / "status.json").write_text(json.dumps({**status, "pid": os.getpid(),
+                                                     "pid_start": start}))
+        assert await_learner(str(run), 0.3, lambda text: None) == ("tcp://127.0.0.1:5999",
+                                                                   "abc")
 
 
 @pytest.mark.slow

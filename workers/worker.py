@@ -41,7 +41,7 @@ from a3c.protocol import (
     parse_eval_request,
     require,
 )
-from a3c.runs import read_json
+from a3c.runs import is_process, read_json
 from a3c.settings import from_dict, to_argv
 from a3c.stepper import Stepper
 from a3c.transport import connect_address
@@ -128,7 +128,7 @@ def await_learner(folder: str, patience: float, log: Callable[[str], None]) -> t
     while True:
         status = read_json(path)
         if isinstance(status, dict) and status.get("host") == socket.gethostname() \
-                and isinstance(status.get("pid"), int) and _alive(status["pid"]) \
+                and is_process(status.get("pid"), status.get("pid_start")) \
                 and isinstance(status.get("endpoint"), str) and status.get("run_id"):
             return connect_address(status["endpoint"]), str(status["run_id"])
         if not said:
@@ -137,16 +137,6 @@ def await_learner(folder: str, patience: float, log: Callable[[str], None]) -> t
         if patience and time.monotonic() - start > patience:
             raise UserError(f"no learner listened for {folder} within {patience:.0f}s")
         time.sleep(0.05)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 class Worker:
