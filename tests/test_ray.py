@@ -60,13 +60,18 @@ def ray_cluster(tmp_path_factory):
         ray_cli("stop", "--force", env=env)
 
 
+def ray_launch(address: str, run_dir: Path, *args: str) -> list[str]:
+    """``launch --backend ray`` on the cluster: two CartPole workers, then ``args``."""
+    return [sys.executable, "-m", "a3c.cli", "launch", "--backend", "ray", "--ray-address",
+            address, "--workers", "2", "--env", "CartPole-v1", "--run-dir", str(run_dir), *args]
+
+
 def test_launch_on_a_two_node_ray_cluster_solves_cartpole(ray_cluster, tmp_path):
     address, env = ray_cluster
     run_dir = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "a3c.cli", "launch", "--backend", "ray", "--ray-address", address,
-         "--workers", "2", "--env", "CartPole-v1", "--target-return", "475", "--seed", "1",
-         "--total-steps", "3000000", "--run-dir", str(run_dir)],
+        ray_launch(address, run_dir, "--target-return", "475", "--seed", "1",
+                   "--total-steps", "3000000"),
         env=env, capture_output=True, text=True, timeout=400, cwd=ROOT)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
@@ -93,9 +98,8 @@ def test_a_killed_worker_actor_is_restarted_by_ray_and_rejoins(ray_cluster, tmp_
     address, env = ray_cluster
     run_dir = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "a3c.cli", "launch", "--backend", "ray", "--ray-address", address,
-         "--workers", "2", "--env", "CartPole-v1", "--target-return", "none", "--seed", "2",
-         "--total-steps", "1500000", "--run-dir", str(run_dir)],
+        ray_launch(address, run_dir, "--target-return", "none", "--seed", "2",
+                   "--total-steps", "1500000"),
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     try:
         log = run_dir / "logs" / "learner.log"
