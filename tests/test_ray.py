@@ -12,6 +12,7 @@ import shutil
 import subprocess
 import sys
 import time
+import uuid
 from pathlib import Path
 
 import pytest
@@ -36,7 +37,10 @@ def ray_cluster(tmp_path_factory):
         pytest.skip(f"no ray command beside {sys.executable}")
     temp = tmp_path_factory.mktemp("ray")
     port = free_port()
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": str(temp)}
+    # token authentication with a token of its own: a ~/.ray/auth_token left by another Ray
+    # on this machine would otherwise be read by some processes and not by others
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": str(temp),
+           "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": uuid.uuid4().hex + uuid.uuid4().hex}
     common = ["--num-cpus", "2", "--disable-usage-stats", "--include-log-monitor=false"]
     head = ray_cli("start", "--head", f"--port={port}", "--include-dashboard=false",
                    f"--temp-dir={temp}", *common, env=env)
