@@ -39,7 +39,7 @@ from typing import Any
 from a3c.config import LearnerOptions
 from a3c.errors import UserError
 from a3c.resolve import Resolved
-from a3c.runs import default_run_dir
+from a3c.runs import RunDir, default_run_dir
 
 STATUS_EVERY_S = 2.0
 READY_TIMEOUT_S = 120.0
@@ -189,8 +189,9 @@ def launch_ray(resolved: Resolved) -> int:
     cfg, lopts, opts = resolved.cfg, resolved.learner, resolved.launch
     check_spec(cfg.env)
     run_dir = Path(lopts.run_dir or default_run_dir(cfg.env, cfg.algo)).resolve()
-    if (run_dir / "summary.json").exists() and not lopts.resume:
-        raise UserError(f"{run_dir} already holds a run; pass a new --run-dir")
+    if RunDir(run_dir).holds_run() and not lopts.resume:  # seen from here, where it is shared
+        raise UserError(f"{run_dir} already holds a run; pass a new --run-dir "
+                        f"(or --resume {run_dir} to continue it)")
     workers = opts.workers
     # the learner's own options come from its actor (bind, keys, run folder); the rest as given
     config = Resolved(cfg, LearnerOptions(**{

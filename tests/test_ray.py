@@ -108,8 +108,10 @@ def test_a_killed_worker_actor_is_restarted_by_ray_and_rejoins(ray_cluster, tmp_
     try:
         log = run_dir / "logs" / "learner.log"
         deadline = time.monotonic() + 180
-        while "ray-worker-1 joined" not in (log.read_text() if log.exists() else ""):
-            assert time.monotonic() < deadline and proc.poll() is None, "no worker joined"
+        # both joined, so the process killed below is a worker that was training
+        while not all(f"ray-worker-{i} joined" in (log.read_text() if log.exists() else "")
+                      for i in (0, 1)):
+            assert time.monotonic() < deadline and proc.poll() is None, "the workers did not join"
             time.sleep(0.5)
         # the worker actor's process (a Ray worker running WorkerActor), not its child
         found = subprocess.run(["pgrep", "-f", "ray::WorkerActor"], capture_output=True,
