@@ -85,10 +85,9 @@ class A2CRule(A3CRule):
             return Outcome()
         members = self.barrier.take(self.slot_of)
         total = sum(w for _, w in members.values())
-        grad = np.zeros(self.numel, np.float32)
+        self.flat.zero_grad()  # the weighted mean, summed in the flat buffer on its device
         for g, w in members.values():
-            grad += g * (w / total)
-        self.flat.set_grad(grad)
+            self.flat.grad.add_(self.tensor(g), alpha=w / total)
         norm, _ = self.step(progress)
         self.version += 1
         return Outcome(release=list(members), updates=1, staleness=[0] * len(members),
