@@ -9,6 +9,8 @@ spec                      family                                      pip extra
                           BipedalWalker, CarRacing (84x84 pixels)
 ``ALE/Pong-v5``,          Atari (ale-py), DeepMind preprocessing      ``atari``
 ``PongNoFrameskip-v4``
+``envpool:Pong-v5``       Atari stepped by EnvPool (C++) for          ``envpool``
+                          training, the same preprocessing
 ``MinAtar/Breakout-v1``   MinAtar, [C, 10, 10] uint8                  ``minatar``
 ``VizdoomBasic-v1``       ViZDoom, 84x84 grayscale screen             ``doom``
 ``mario:SuperMarioBros-   Super Mario Bros. (numpy 2 / gymnasium      ``mario``
@@ -29,7 +31,8 @@ life and reward clipping, reward scaling. Family envs record episode statistics 
 wrappers; the stepper reports those real episodes.
 
 ``make_vec_env(spec, n)`` gives n copies as one vector env: the env's own vectorized
-implementation where gymnasium has one (CartPole), a SyncVectorEnv otherwise, an
+implementation where gymnasium has one (CartPole) or the family builds one (EnvPool), a
+SyncVectorEnv otherwise, an
 AsyncVectorEnv (one process per copy) for stable-retro, which allows one emulator per process
 (also for a ``module:Factory`` env around a retro emulator, or one whose metadata has
 ``"one_per_process": True``).
@@ -52,7 +55,7 @@ from envs.families import FAMILIES, Family, family_for
 
 # isort: off
 # Each module registers its family; this order is that of `a3c envs`.
-from envs import registered, control, atari, minatar, doom, mario, retro, trading, custom  # noqa: F401,E501
+from envs import registered, control, atari, pool, minatar, doom, mario, retro, trading, custom  # noqa: F401,E501
 # isort: on
 
 __all__ = ["FAMILIES", "EnvInfo", "Family", "check_spec", "env_info", "family", "family_of",
@@ -122,7 +125,9 @@ def make_vec_env(spec: str, num_envs: int, env_kwargs: dict[str, Any] | None = N
     fam = check_spec(spec)
     fns = [lambda: make_env(spec, training, **kwargs) for _ in range(num_envs)]
     try:
-        if fam.native_vector and gym.spec(spec).vector_entry_point is not None:
+        if fam.make_vec is not None:
+            venv = fam.make_vec(spec, num_envs, kwargs, training)
+        elif fam.native_vector and gym.spec(spec).vector_entry_point is not None:
             venv = gym.make_vec(spec, num_envs=num_envs, vectorization_mode="vector_entry_point",
                                 **kwargs)
         elif one_per_process(spec, kwargs):

@@ -44,6 +44,9 @@ class Family:
     # the real scores over whole games; otherwise the stepper counts the rewards it sees
     records_episodes: bool = False
     native_vector: bool = False  # a spec's own vector_entry_point is used where it has one
+    # builds the vector env itself: make_vec(spec, num_envs, env_kwargs, training), NEXT_STEP
+    # autoreset, its spaces those of ``make``'s env (EnvPool: one C++ pool for all copies)
+    make_vec: Callable[[str, int, dict[str, Any], bool], gym.vector.VectorEnv] | None = None
     frames: bool = True  # renders frames (`a3c play --video`)
     # `a3c play --picture`: what to keep of each step (env, info, reward) -> dict, and how to
     # draw one episode's steps into a PNG

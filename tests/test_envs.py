@@ -537,3 +537,71 @@ def test_doom_training_rewards_are_scaled_per_scenario(spec, scale):
             raw += float(info["episode"]["r"])
         env.close()
         assert raw != 0 and scaled == pytest.approx(raw * want), (kwargs, raw, scaled)
+
+
+def test_envpool_frames_and_spaces_are_the_atari_familys():
+    """envpool:Pong-v5 trains on EnvPool's frames and evaluates on ale-py's: both are Pong's
+    cropped 84x84 field, nearly pixel for pixel (both resize with INTER_AREA), in the same
+    spaces."""
+    need("envpool")
+    venv = make_vec_env("envpool:Pong-v5", 2)
+    env = make_env("envpool:Pong-v5", training=False)
+    atari = make_env("PongNoFrameskip-v4")
+    try:
+        assert venv.single_observation_space == env.observation_space == atari.observation_space
+        assert venv.single_action_space == env.action_space == gym.spaces.Discrete(6)
+        assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+        obs, _ = venv.reset(seed=3)
+        first, _ = env.reset(seed=3)
+        assert obs.shape == (2, 1, 84, 84) and obs.dtype == np.uint8
+        # the field, not the score: rows 34-193 of the screen, as the atari family crops it
+        assert np.abs(obs[0].astype(int) - first.astype(int)).mean() < 1.0
+        full = make_vec_env("envpool:Pong-v5", 1, {"crop": None})
+        whole, _ = full.reset(seed=3)
+        full.close()
+        assert np.abs(whole[0].astype(int) - obs[0].astype(int)).mean() > 5
+    finally:
+        venv.close()
+        env.close()
+        atari.close()
+
+
+def test_envpool_episodes_are_whole_games_with_real_scores():
+    """For training a lost life ends the learning episode and rewards are clipped to +1; the
+    reported episodes are whole games (3 lives) with Space Invaders' real scores (5-30 a
+    kill), and the step after each end is a reset step (NEXT_STEP)."""
+    need("envpool")
+    venv = make_vec_env("envpool:SpaceInvaders-v5", 2)
+    try:
+        venv.reset(seed=0)
+        rng = np.random.default_rng(0)
+        games, clipped, ends = [], np.zeros(2), np.zeros(2, dtype=int)
+        prev = np.zeros(2, dtype=bool)
+        while len(games) < 2:
+            obs, reward, terminated, truncated, info = venv.step(rng.integers(0, 6, 2))
+            assert set(np.unique(reward)) <= {0.0, 1.0}
+            assert not reward[prev].any()  # reset steps pay nothing
+            clipped += reward
+            done = terminated | truncated
+            ends += done
+            prev = done
+            if "_episode" in info:
+                for i in np.flatnonzero(info["_episode"]):
+                    games.append((float(info["episode"]["r"][i]), clipped[i], ends[i]))
+                    clipped[i], ends[i] = 0, 0
+        for score, kills, lives in games:
+            assert lives == 3  # one learning episode a life, then the game ends
+            assert kills > 0 and score >= 5 * kills
+    finally:
+        venv.close()
+
+
+@pytest.mark.parametrize("spec,kwargs,message", [
+    ("envpool:Pong", {}, "expected envpool:GAME-v5"),
+    ("envpool:NoSuchGame-v5", {}, "ale-py has no ALE/NoSuchGame-v5"),
+    ("envpool:Pong-v5", {"sticky": 0.25}, "bad --env-kwargs for envpool:Pong-v5: sticky"),
+])
+def test_envpool_bad_specs_are_user_errors(spec, kwargs, message):
+    need("envpool")
+    with pytest.raises(UserError, match=message):
+        make_vec_env(spec, 2, kwargs)

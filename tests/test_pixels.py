@@ -113,3 +113,20 @@ def test_a2c_on_mario(tmp_path):
             "--envs-per-worker", "2", "--total-steps", "600", "--target-return", "none",
             "--eval-episodes", "1")
     assert s["env_steps"] >= 600 and s["eval_episodes"] == 1
+
+
+def test_a3c_trains_on_envpool_and_evaluates_on_ale(tmp_path):
+    """envpool:Pong-v5: the workers' envs are one EnvPool each, the Atari preset applies
+    (20-step rollouts), whole games are reported, and the final evaluation plays ale-py's
+    Pong (a whole game of 21 points lost or won)."""
+    need("envpool")
+    s = run(tmp_path, "--env", "envpool:Pong-v5", "--seed", "5", "--envs-per-worker", "2",
+            "--total-steps", "4000", "--target-return", "none", "--eval-episodes", "1")
+    assert s["env_steps"] >= 4000 and s["episodes"] >= 1 and s["eval_episodes"] == 1
+    assert -21 <= s["eval_return_mean"] <= 21
+    cfg = (tmp_path / "run" / "config.yaml").read_text()
+    assert "t_max: 20" in cfg and "lstm: true" in cfg
+    with (tmp_path / "run" / "episodes.csv").open() as f:
+        games = [float(r["return"]) for r in csv.DictReader(f)]
+    # an untrained policy loses whole games, by 21 points or close to it (not 1 per life)
+    assert games and all(-21 <= g <= -15 for g in games), games
