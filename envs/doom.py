@@ -6,8 +6,9 @@ by ``reward_scale``; its default depends on the scenario (``reward_scale_for``):
 the scenario pays in hundreds or per tic (a kill in Basic is worth about 1, not 101; Health
 Gathering's +1 a tic and -100 at death become 0.04 a step and -1), 1.0 where it pays about
 one a kill or a goal (Defend the Center's +1 a kill and -1 at death), as Sample Factory's
-scenario table scales them. Episode statistics keep the game's own rewards. None of the
-bundled scenarios draws the HUD (``render_hud = false``): there is no score to crop.
+scenario table scales Basic, Deadly Corridor and Defend the Center. Episode statistics keep
+the game's own rewards. None of the bundled scenarios draws the HUD (``render_hud = false``):
+there is no score to crop.
 """
 
 from __future__ import annotations
