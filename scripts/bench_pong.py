@@ -12,6 +12,7 @@ minutes on 2 cores.
     python scripts/bench_pong.py                  # up to 45 minutes
     python scripts/bench_pong.py --minutes 5      # throughput and early learning only
     python scripts/bench_pong.py --algo impala    # IMPALA's time to +18 beside A3C's
+    python scripts/bench_pong.py --env envpool:Pong-v5   # the envs stepped by EnvPool (C++)
 """
 
 from __future__ import annotations

@@ -156,6 +156,32 @@ def test_a3c_gradient_is_the_gradient_of_the_loss():
     assert fd == pytest.approx(float(grad @ direction), rel=2e-2, abs=1e-4)
 
 
+@pytest.mark.parametrize("lstm", [False, True])
+def test_a3c_gradient_from_the_acting_pass_equals_the_unrolled_one(lstm):
+    """The worker keeps the acting pass's graph rather than unrolling the rollout again:
+    over two rollouts in a row (the LSTM state carried from the first, episode ends and
+    reset steps inside) the gradient is the unrolled one's, to float rounding."""
+    cfg = config(hidden=[8], t_max=5)
+    grads = {}
+    for keep_graph in (False, True):
+        torch.manual_seed(5)
+        venv = count_venv()
+        model = actor_critic(venv.single_observation_space, ACT, hidden=[8], lstm=lstm,
+                             lstm_size=6)
+        flat = FlatParams(model)
+        collector = RolloutCollector(Stepper(venv, model, seed=0), model, 5,
+                                     keep_graph=keep_graph)
+        grads[keep_graph] = []
+        for _ in range(2):
+            ro = collector.collect()
+            assert (ro.graph is not None) == keep_graph
+            assert ro.mask.min() == 0  # a reset step in each rollout
+            grads[keep_graph].append(A3CGradients(model, flat, cfg).build(ro)[0]["grad"].copy())
+    for unrolled, acted in zip(grads[False], grads[True], strict=True):
+        assert np.abs(unrolled).sum() > 0
+        np.testing.assert_allclose(acted, unrolled, rtol=1e-4, atol=1e-6)
+
+
 PIXELS = gym.spaces.Box(0, 255, (1, 84, 84), np.uint8)
 
 

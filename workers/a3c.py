@@ -1,4 +1,9 @@
-"""A3C's worker half: the flat gradient of the n-step actor-critic loss over one rollout."""
+"""A3C's worker half: the flat gradient of the n-step actor-critic loss over one rollout.
+
+The rollout keeps the acting pass's autograd graph (``RolloutCollector(keep_graph=True)``):
+the parameters do not change within a rollout, so its scores and values are the ones an
+unroll would compute, and the loss backpropagates through them without a second forward
+pass (tests/test_models.py checks the two gradients agree)."""
 
 from __future__ import annotations
 
@@ -27,7 +32,10 @@ class A3CGradients:
                   cfg.gamma, cfg.ac.gae_lambda)
         returns = adv + ro.values
         mask = torch.from_numpy(ro.mask)
-        scores, values = self.model.unroll(torch.from_numpy(ro.obs), ro.state0, mask)
+        if ro.graph is not None:
+            scores, values = ro.graph
+        else:
+            scores, values = self.model.unroll(torch.from_numpy(ro.obs), ro.state0, mask)
         head = self.model.policy
         scores = scores.reshape(-1, scores.shape[-1])
         actions = torch.from_numpy(ro.actions).reshape(-1, *head.spec.shape)

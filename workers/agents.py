@@ -57,7 +57,7 @@ class GradientAgent:
     def __init__(self, cfg: TrainConfig, stepper: Stepper, flat: FlatParams, slot: int,
                  seed: int):
         model = actor_critic_of(stepper)
-        self.collector = RolloutCollector(stepper, model, cfg.t_max)
+        self.collector = RolloutCollector(stepper, model, cfg.t_max, keep_graph=True)
         self.builder = A3CGradients(model, flat, cfg)
 
     def produce(self, tick: Tick) -> Payload:
