@@ -65,6 +65,15 @@ def crop_rows(env: gym.Env, top: int, bottom: int) -> gym.Env:
         env, lambda obs: obs[top:bottom], gym.spaces.Box(low, high, dtype=space.dtype))
 
 
+def crop_resize(rows: tuple[int, int], screen_size: int) -> tuple[int, int]:
+    """How rows [top, bottom) of the screen become ``screen_size`` rows: the screen is resized
+    to ``screen_size`` wide and (returned) ``height`` tall, and rows [first, first +
+    screen_size) of that are kept; returns (height, first)."""
+    top, bottom = rows
+    height = round(screen_size * SCREEN_ROWS / (bottom - top))
+    return height, round(top * height / SCREEN_ROWS)
+
+
 def register() -> None:
     import ale_py
 
@@ -83,10 +92,8 @@ def make(env_id: str, *, training: bool = True, frame_stack: int = 0, noop_max: 
     env = gym.make(env_id, **ale_kwargs)
     size: int | tuple[int, int] = screen_size
     if rows is not None:  # resize so the band is screen_size rows, then keep only the band
-        top, bottom = rows
-        height = round(screen_size * SCREEN_ROWS / (bottom - top))
+        height, first = crop_resize(rows, screen_size)
         size = (screen_size, height)  # (width, height)
-        first = round(top * height / SCREEN_ROWS)
     env = gym.wrappers.AtariPreprocessing(env, noop_max=noop_max, frame_skip=frame_skip,
                                           screen_size=size)
     if rows is not None:

@@ -18,6 +18,7 @@ here is judged on the real emulator.
 
 from __future__ import annotations
 
+import inspect
 import re
 from typing import Any
 
@@ -31,8 +32,11 @@ from envs import atari
 from envs.families import Family, prefixed, register_family
 
 SPEC = re.compile(r"^envpool:(?P<game>[A-Z][A-Za-z]*)-v5$")
-# the atari family's settings that EnvPool has too (others would train on a different game)
+# the atari family's settings that EnvPool has too (others would train on a different game),
+# with the atari family's defaults
 KWARGS = ("frame_stack", "noop_max", "episodic_life", "clip_rewards", "crop", "screen_size")
+DEFAULTS = {k: p.default for k, p in inspect.signature(atari.make).parameters.items()
+            if k in KWARGS}
 MAX_STEPS = 27_000
 
 
@@ -45,6 +49,11 @@ def game(spec: str) -> str:
     return m["game"]
 
 
+def ale_id(spec: str) -> str:
+    """``ALE/Pong-v5`` for ``envpool:Pong-v5``."""
+    return f"ALE/{game(spec)}-v5"
+
+
 def check_kwargs(spec: str, kwargs: dict[str, Any]) -> None:
     unknown = sorted(set(kwargs) - set(KWARGS))
     if unknown:
@@ -55,7 +64,7 @@ def check_kwargs(spec: str, kwargs: dict[str, Any]) -> None:
 def make(spec: str, *, training: bool = True, **kwargs: Any) -> gym.Env:
     """One env: ale-py's ``ALE/GAME-v5`` with EnvPool's settings (evaluation, spaces)."""
     check_kwargs(spec, kwargs)
-    env_id = f"ALE/{game(spec)}-v5"
+    env_id = ale_id(spec)
     atari.register()
     try:
         gym.spec(env_id)
@@ -79,21 +88,18 @@ class PoolVector(gym.vector.VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
         self.render_mode = None
-        size = int(kwargs.get("screen_size", 84))
-        rows = atari.resolve_crop(f"ALE/{game(spec)}-v5", kwargs.get("crop", "auto"))
-        height, self.first = size, 0
-        if rows is not None:  # as envs.atari: resize so the band is `size` rows, keep it
-            top, bottom = rows
-            height = round(size * atari.SCREEN_ROWS / (bottom - top))
-            self.first = round(top * height / atari.SCREEN_ROWS)
+        o = {**DEFAULTS, **kwargs}
+        size = int(o["screen_size"])
+        rows = atari.resolve_crop(ale_id(spec), o["crop"])
+        # as envs.atari: resize so that the band is `size` rows, and keep it
+        height, self.first = (size, 0) if rows is None else atari.crop_resize(rows, size)
         self.rows = size
         self.options: dict[str, Any] = {
             "task_id": f"{game(spec)}-v5", "num_envs": num_envs, "batch_size": num_envs,
-            "num_threads": 1, "stack_num": max(1, int(kwargs.get("frame_stack", 0) or 0)),
-            "img_height": height, "img_width": size,
-            "noop_max": int(kwargs.get("noop_max", 30)),
-            "episodic_life": training and bool(kwargs.get("episodic_life", True)),
-            "reward_clip": training and bool(kwargs.get("clip_rewards", True)),
+            "num_threads": 1, "stack_num": max(1, int(o["frame_stack"] or 0)),
+            "img_height": height, "img_width": size, "noop_max": int(o["noop_max"]),
+            "episodic_life": training and bool(o["episodic_life"]),
+            "reward_clip": training and bool(o["clip_rewards"]),
             "repeat_action_probability": 0.0, "max_episode_steps": MAX_STEPS}
         self.pool: Any = None
         self.returns = np.zeros(num_envs, dtype=np.float64)
