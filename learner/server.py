@@ -349,7 +349,13 @@ class LearnerServer:
         training = self.roster.live() - self.evaluator.busy()
         self.apply(self.rule.tick(now, training, self.run.progress()))
         self.flush_replies()
-        self.stop.check(self.counters.env_steps, self.run.wall_s())
+        if self.waiting:
+            # payloads held at a synchronous step are counted but not learned from yet: the
+            # step budget and the target are judged when that step is taken (apply), so that
+            # where a seeded run ends does not depend on when this tick fell
+            self.stop.check_time(self.run.wall_s())
+        else:
+            self.stop.check(self.counters.env_steps, self.run.wall_s())
         self.roster.forget_silent(now, self.run.cfg.run.heartbeat_timeout, self.waiting)
         self.evaluator.give_up(self.roster.live())
         cfg, c = self.run.cfg, self.counters

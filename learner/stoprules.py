@@ -39,6 +39,12 @@ class StopRules:
             self.request("target")
         elif env_steps >= self.cfg.total_steps:
             self.request("total_steps")
-        elif self.cfg.time_limit and wall_s >= self.cfg.time_limit:
+        else:
+            self.check_time(wall_s)
+        return self.reason
+
+    def check_time(self, wall_s: float) -> str | None:
+        """The time limit alone (the other rules judge what was learned from)."""
+        if self.cfg.time_limit and wall_s >= self.cfg.time_limit:
             self.request("time_limit")
         return self.reason

@@ -17,7 +17,7 @@ from a3c.protocol import Message, decode, encode
 from a3c.runs import RunDir
 from a3c.transport import bind_router
 from envs import env_info
-from learner.a3c import A3CRule
+from learner.a3c import A2CRule, A3CRule
 from learner.run import LearnerRun
 from learner.server import make_server
 from learner.stoprules import StopRules
@@ -27,13 +27,18 @@ from workers.worker import Session
 
 @pytest.fixture
 def server(tmp_path, port):
+    yield from serving(tmp_path, port, A3CRule, total_steps=10**9)
+
+
+def serving(tmp_path, port, rule_class, **flat):
+    """A learner serving one CartPole run with ``rule_class`` in a thread, stopped after."""
     torch.manual_seed(0)
     cfg = config(env="CartPole-v1", hidden=[16], envs_per_worker=2, t_max=4,
-                      total_steps=10**9, target_return=None, heartbeat_timeout=30.0)
+                 target_return=None, heartbeat_timeout=30.0, **flat)
     info = env_info(cfg.env)
     model = build_model(cfg, info.observation_space, info.action_space)
     sig = model_signature(model, signature_extra(cfg, info.observation_space, info.action_space))
-    rule = A3CRule(model, cfg, info)
+    rule = rule_class(model, cfg, info)
     folder = RunDir(tmp_path / "run")
     folder.create("")
     run = LearnerRun(folder, cfg, rule, sig, StopRules(cfg.stop, None))
@@ -204,3 +209,32 @@ def test_hellos_beyond_max_workers_are_refused(server):
     finally:
         for c in clients:
             c.close()
+
+
+def test_a_payload_held_at_a_synchronous_step_does_not_end_the_run(tmp_path, port):
+    """A2C: the first worker's gradient brings the env steps past the budget, but it waits
+    for the second one's; the run must not stop on the held payload (whether it did would
+    depend on when the learner's periodic check fell), only on the step taken with both."""
+    srv = next(gen := serving(tmp_path, port, A2CRule, algo="a2c", total_steps=5,
+                              sync_timeout=5.0))
+    clients = [FakeWorker(srv.reporter.endpoint, f"w{i}") for i in range(2)]
+    try:
+        for c in clients:
+            c.hello()
+        n = srv.rule.numel
+        clients[0].send(grad_msg(tensors={"grad": np.ones(n, np.float32)},
+                                 body=P.Stats(steps=8).to_body()))
+        time.sleep(4 * 0.25 + 0.5)  # several periodic ticks of the learner
+        assert srv.counters.env_steps == 8 and srv.counters.updates == 0
+        assert srv.stop.reason is None
+        clients[1].send(grad_msg(tensors={"grad": np.ones(n, np.float32)},
+                                 body=P.Stats(steps=8).to_body()))
+        assert clients[0].recv().version == 1 and clients[1].recv().version == 1
+        deadline = time.time() + 5
+        while srv.stop.reason is None and time.time() < deadline:
+            time.sleep(0.05)
+        assert srv.stop.reason == "total_steps" and srv.counters.updates == 1
+    finally:
+        for c in clients:
+            c.close()
+        next(gen, None)
