@@ -14,7 +14,7 @@ from torch import distributions as D
 
 from a3c.config import TrainConfig
 from a3c.errors import UserError
-from a3c.heads import BernoulliHead, GaussianHead, MultiCategoricalHead, make_head
+from a3c.heads import BernoulliHead, GaussianHead, MultiCategoricalHead, make_head, sample_logits
 from a3c.models import actor_critic, build_model
 from a3c.payloads import RolloutSchema, check_rollout
 from a3c.protocol import Message, ProtocolError, decode, encode
@@ -59,6 +59,22 @@ def test_gaussian_samples_have_the_heads_mean_and_std():
     mean, std = s[0, :2], s[0, 2:].exp()
     torch.testing.assert_close(x.mean(0), mean, atol=0.01, rtol=0)
     torch.testing.assert_close(x.std(0), std, atol=0.01, rtol=0)
+
+
+def test_sampled_actions_follow_the_softmax_of_the_logits():
+    """Categorical draws (the Gumbel-max trick) land on each action as often as softmax says,
+    row by row, and never on an action whose logit is -inf."""
+    torch.manual_seed(0)
+    logits = torch.tensor([[0.0, 1.0, 2.0, -1.0], [3.0, 3.0, -math.inf, 0.0]])
+    n = 200_000
+    draws = sample_logits(logits.repeat_interleave(n, 0)).view(2, n)
+    freq = torch.stack([torch.bincount(row, minlength=4) / n for row in draws])
+    torch.testing.assert_close(freq, torch.softmax(logits, -1), atol=0.004, rtol=0)
+    assert freq[1, 2] == 0
+    head = MultiCategoricalHead(3, gym.spaces.MultiDiscrete([4, 4]))
+    pair = head.sample(torch.cat([logits[0], logits[1]]).expand(n, -1))
+    freq = torch.stack([torch.bincount(pair[:, i], minlength=4) / n for i in range(2)])
+    torch.testing.assert_close(freq, torch.softmax(logits, -1), atol=0.004, rtol=0)
 
 
 def test_squashed_gaussian_matches_torch_tanh_transform():
