@@ -1,9 +1,12 @@
 """A3C's worker half: the flat gradient of the n-step actor-critic loss over one rollout.
 
-The rollout keeps the acting pass's autograd graph (``RolloutCollector(keep_graph=True)``):
-the parameters do not change within a rollout, so its scores and values are the ones an
-unroll would compute, and the loss backpropagates through them without a second forward
-pass (tests/test_models.py checks the two gradients agree)."""
+A recurrent model's rollout keeps the acting pass's autograd graph
+(``RolloutCollector(keep_graph=True)``): the parameters do not change within a rollout, so its
+scores and values are the ones an unroll would compute, and the loss backpropagates through
+them without a second forward pass (tests/test_models.py checks the two gradients agree). A
+feed-forward model acts without a graph and is unrolled in one batched pass: its backward then
+has one node per layer instead of one per layer and step (CartPole: 90.5k against 86.6k env
+steps/s with the graph kept)."""
 
 from __future__ import annotations
 

@@ -57,7 +57,11 @@ class GradientAgent:
     def __init__(self, cfg: TrainConfig, stepper: Stepper, flat: FlatParams, slot: int,
                  seed: int):
         model = actor_critic_of(stepper)
-        self.collector = RolloutCollector(stepper, model, cfg.t_max, keep_graph=True)
+        # a recurrent model steps through time either way: its gradient comes from the acting
+        # pass's graph; a feed-forward one acts without a graph and learns from one batched
+        # forward pass over the rollout, whose backward has a T-th of the graph's nodes
+        self.collector = RolloutCollector(stepper, model, cfg.t_max,
+                                          keep_graph=model.core is not None)
         self.builder = A3CGradients(model, flat, cfg)
 
     def produce(self, tick: Tick) -> Payload:
