@@ -37,10 +37,12 @@ def paper_settings() -> dict[str, Any]:
 PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     # 32 envs per worker and short rollouts keep both cores busy; the paper's RMSProp (alpha
     # 0.99, eps 0.1) with a larger step suits the per-sample mean loss; no entropy bonus, since
-    # the stop rule judges the stochastic training policy.
-    ("CartPole-v1", "a3c"): {"envs_per_worker": 32, "t_max": 5, "lr": 1e-2, "entropy_coef": 0.0,
+    # the stop rule judges the stochastic training policy. A step of 2e-2 against 1e-2: the
+    # median env steps to solve 119k-142k against 156k-200k (a3c, three runs of 5-7 seeds)
+    # and 118k against 204k (a2c, 7 seeds).
+    ("CartPole-v1", "a3c"): {"envs_per_worker": 32, "t_max": 5, "lr": 2e-2, "entropy_coef": 0.0,
                              "total_steps": 1_000_000},
-    ("CartPole-v1", "a2c"): {"envs_per_worker": 32, "t_max": 5, "lr": 1e-2, "entropy_coef": 0.0,
+    ("CartPole-v1", "a2c"): {"envs_per_worker": 32, "t_max": 5, "lr": 2e-2, "entropy_coef": 0.0,
                              "total_steps": 1_000_000},
     # IMPALA with A3C's settings: solved in 110k-162k env steps, 2.1-2.9 s (seeds 1-5)
     ("CartPole-v1", "impala"): {"envs_per_worker": 32, "t_max": 5, "lr": 1e-2,
