@@ -23,9 +23,8 @@ from typing import Any
 
 import gymnasium as gym
 
-from a3c.errors import UserError
 from envs.families import Family, register_family
-from envs.wrappers import EpisodicLife, FireReset, opencv, stack_or_channel
+from envs.wrappers import EpisodicLife, FireReset, crop_band, crop_rows, opencv, stack_or_channel
 
 SCREEN_ROWS = 210
 # The playing field's rows [top, bottom) of the 210-row screen, per game
@@ -41,28 +40,7 @@ def game_of(env_id: str) -> str:
 def resolve_crop(env_id: str, crop: Any) -> tuple[int, int] | None:
     """The rows to keep: ``"auto"`` (per ``CROPS``), ``None``/``False`` (the whole screen) or
     ``[top, bottom]``."""
-    if crop == "auto":
-        return CROPS.get(game_of(env_id))
-    if crop is None or crop is False:
-        return None
-    try:
-        top, bottom = (int(v) for v in crop)
-    except (TypeError, ValueError):
-        raise UserError(f"crop must be 'auto', null or [top, bottom], not {crop!r}") from None
-    if not 0 <= top < bottom <= SCREEN_ROWS:
-        raise UserError(f"crop rows must satisfy 0 <= top < bottom <= {SCREEN_ROWS}: "
-                         f"{[top, bottom]}")
-    return top, bottom
-
-
-def crop_rows(env: gym.Env, top: int, bottom: int) -> gym.Env:
-    """Rows [top, bottom) of an [H, W] observation (gymnasium's TransformObservation)."""
-    space = env.observation_space
-    assert isinstance(space, gym.spaces.Box)
-    low = space.low[top:bottom]
-    high = space.high[top:bottom]
-    return gym.wrappers.TransformObservation(
-        env, lambda obs: obs[top:bottom], gym.spaces.Box(low, high, dtype=space.dtype))
+    return crop_band(crop, CROPS.get(game_of(env_id)), SCREEN_ROWS)
 
 
 def crop_resize(rows: tuple[int, int], screen_size: int) -> tuple[int, int]:

@@ -13,8 +13,13 @@ Three incompatibilities are fixed here, and only here:
 
 Spec: ``mario:SuperMarioBros[-W-S]-vN`` (v0 original graphics ... v3 rectangles), with an
 ``actions`` kwarg: ``SIMPLE_MOVEMENT`` (default), ``RIGHT_ONLY`` or ``COMPLEX_MOVEMENT``.
-Preprocessing: frame skip 4 with a max over the last two frames, 84x84 grayscale, rewards
-scaled by 1/15 for training (the env's reward is in [-15, 15] per frame).
+Preprocessing: frame skip 4 with a max over the last two frames, the HUD cropped off, 84x84
+grayscale, rewards scaled by 1/15 for training (the env's reward is in [-15, 15] per frame).
+
+``crop``: keep rows [top, bottom) of the 240-row screen. ``"auto"`` (the default) drops rows
+0-31, the status bar (score, coins, world, the clock ticking down): the static and changing
+text of a HUD is what stalled Pong's actor-critic until it was cropped. ``None`` keeps the
+whole screen.
 """
 
 from __future__ import annotations
@@ -30,11 +35,13 @@ import numpy as np
 
 from a3c.errors import UserError
 from envs.families import Family, prefixed, register_family
-from envs.wrappers import pixel_pipeline
+from envs.wrappers import crop_band, crop_rows, pixel_pipeline
 
 SPEC = re.compile(r"^SuperMarioBros(?P<lost>2)?(?:-(?P<world>[1-8])-(?P<stage>[1-4]))?"
                   r"-v(?P<mode>[0-3])$")
 ROM_MODES = ("vanilla", "downsample", "pixel", "rectangle")
+SCREEN_ROWS = 240
+HUD_ROWS = 32  # the status bar: its text is on rows 16-31, the sky above it
 ACTION_SETS = ("SIMPLE_MOVEMENT", "RIGHT_ONLY", "COMPLEX_MOVEMENT")
 
 
@@ -146,11 +153,14 @@ def parse(name: str) -> dict[str, Any]:
 
 def make(spec: str, *, training: bool = True, actions: str = "SIMPLE_MOVEMENT",
          frame_skip: int = 4, frame_stack: int = 0, screen_size: int = 84,
-         reward_scale: float = 1 / 15, max_episode_steps: int = 10_000,
+         reward_scale: float = 1 / 15, max_episode_steps: int = 10_000, crop: Any = "auto",
          render_mode: str | None = None) -> gym.Env:
     """``mario:SuperMarioBros[-W-S]-vN`` with the pixel preprocessing."""
     env: gym.Env = MarioEnv(actions=actions, render_mode=render_mode,
                             **parse(spec.partition(":")[2]))
+    rows = crop_band(crop, (HUD_ROWS, SCREEN_ROWS), SCREEN_ROWS)
+    if rows is not None:
+        env = crop_rows(env, *rows)
     return pixel_pipeline(env, training=training, frame_skip=frame_skip,
                           screen_size=screen_size, reward_scale=reward_scale,
                           frame_stack=frame_stack, max_episode_steps=max_episode_steps)

@@ -24,6 +24,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from a3c.errors import UserError
+
 _CV2: Any = None
 
 
@@ -169,6 +171,34 @@ def stack_or_channel(env: gym.Env, frame_stack: int) -> gym.Env:
     if frame_stack > 1:
         return gym.wrappers.FrameStackObservation(env, frame_stack)
     return gym.wrappers.ReshapeObservation(env, (1, *shape))
+
+
+def crop_band(crop: Any, auto: tuple[int, int] | None, screen_rows: int
+              ) -> tuple[int, int] | None:
+    """The screen rows [top, bottom) a ``crop`` option keeps: ``"auto"`` gives ``auto``,
+    ``None``/``False`` the whole screen (None), else a [top, bottom] pair within the screen."""
+    if crop == "auto":
+        return auto
+    if crop is None or crop is False:
+        return None
+    try:
+        top, bottom = (int(v) for v in crop)
+    except (TypeError, ValueError):
+        raise UserError(f"crop must be 'auto', null or [top, bottom], not {crop!r}") from None
+    if not 0 <= top < bottom <= screen_rows:
+        raise UserError(f"crop rows must satisfy 0 <= top < bottom <= {screen_rows}: "
+                        f"{[top, bottom]}")
+    return top, bottom
+
+
+def crop_rows(env: gym.Env, top: int, bottom: int) -> gym.Env:
+    """Rows [top, bottom) of an [H, W, ...] observation (gymnasium's TransformObservation)."""
+    space = env.observation_space
+    assert isinstance(space, gym.spaces.Box)
+    low = space.low[top:bottom]
+    high = space.high[top:bottom]
+    return gym.wrappers.TransformObservation(
+        env, lambda obs: obs[top:bottom], gym.spaces.Box(low, high, dtype=space.dtype))
 
 
 def pixel_pipeline(env: gym.Env, *, training: bool, frame_skip: int = 1, screen_size: int = 84,

@@ -10,6 +10,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -83,7 +84,7 @@ def episodes_mean_at(run_dir: Path, steps: float, last: int = 100) -> float | No
 
 
 def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port: int,
-                         eval_episodes: int = 100) -> None:
+                         eval_episodes: int = 100, info_keys: tuple[str, ...] = ()) -> None:
     """The command line of the "return reached after N minutes" benchmarks."""
     import argparse
     import statistics
@@ -128,31 +129,61 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
     if s["eval_episodes"]:
         print(f"final evaluation: {s['eval_return_mean']:.2f} +/- {s['eval_return_std']:.2f} "
               f"over {s['eval_episodes']} episodes")
+    if info_keys and a.eval_episodes:
+        sys.path.insert(0, str(ROOT))
+        from a3c.api import load_policy
+
+        policy = load_policy(run_dir)
+        played = play_episodes(a.env, a.eval_episodes, a.seed + 10_000, policy)
+        print(f"the final policy again, {len(played)} episodes: {info_line(played, info_keys)}")
     if a.random_episodes:
-        rand = random_returns(a.env, a.random_episodes, a.seed)
-        print(f"uniformly random actions: {statistics.mean(rand):.2f} +/- "
-              f"{statistics.pstdev(rand):.2f} over {len(rand)} episodes (the evaluation env)")
+        rand = play_episodes(a.env, a.random_episodes, a.seed)
+        returns = [ret for ret, _ in rand]
+        print(f"uniformly random actions: {statistics.mean(returns):.2f} +/- "
+              f"{statistics.pstdev(returns):.2f} over {len(rand)} episodes (the evaluation env)"
+              + (f"; {info_line(rand, info_keys)}" if info_keys else ""))
 
 
-def random_returns(spec: str, episodes: int, seed: int) -> list[float]:
-    """Returns of uniformly random play in ``spec``'s evaluation env (no training-only
-    wrappers: real game scores), the baseline a trained agent is compared with."""
+def info_line(played: list[tuple[float, dict]], keys: tuple[str, ...]) -> str:
+    """The mean (a fraction, for flags) and the maximum of each key of the episodes' last info,
+    and their mean return."""
+    import statistics
+
+    parts = [f"return {statistics.mean(r for r, _ in played):.2f}"]
+    for key in keys:
+        values = [float(info.get(key, 0)) for _, info in played]
+        parts.append(f"{key} mean {statistics.mean(values):.3g}, max {max(values):.3g}")
+    return "; ".join(parts)
+
+
+def play_episodes(spec: str, episodes: int, seed: int, policy: Any = None
+                  ) -> list[tuple[float, dict]]:
+    """(return, last info) of ``episodes`` episodes in ``spec``'s evaluation env (no
+    training-only wrappers: real game scores) by ``policy`` (an ``a3c.api.Policy``, its
+    actions sampled as the final evaluation's) or, without one, uniformly random actions:
+    the baseline a trained agent is compared with."""
     sys.path.insert(0, str(ROOT))
     from envs import make_env
 
-    env = make_env(spec, training=False)
+    env = policy.make_env() if policy is not None else make_env(spec, training=False)
     env.action_space.seed(seed)
     out = []
     try:
         for i in range(episodes):
-            env.reset(seed=seed + i)
+            obs, _ = env.reset(seed=seed + i)
+            state = None
             total, done = 0.0, False
             while not done:
-                _, reward, terminated, truncated, info = env.step(env.action_space.sample())
+                if policy is None:
+                    action = env.action_space.sample()
+                else:
+                    action, state = policy.act(obs, state)
+                obs, reward, terminated, truncated, info = env.step(action)
                 total += float(reward)
                 done = terminated or truncated
             # family envs record real scores below their training wrappers
-            out.append(float(info["episode"]["r"]) if "episode" in info else total)
+            out.append((float(info["episode"]["r"]) if "episode" in info else total, info))
     finally:
         env.close()
     return out
+

@@ -493,6 +493,32 @@ def test_mario_reports_real_positions_and_ends_with_a_death():
     env.close()
 
 
+def test_mario_frames_are_cropped_below_the_hud():
+    """The default crop drops the status bar (rows 0-31: score, coins, world, the clock): the
+    observation is the rest of the screen at 84x84, where the whole screen's would show it."""
+    need("gym_super_mario_bros")
+    from envs.wrappers import to_gray84
+
+    frames = {}
+    for crop in ("auto", None, [100, 240]):
+        env = make_env("mario:SuperMarioBros-1-1-v0", crop=crop, frame_skip=1)  # no max
+        obs, _ = env.reset(seed=0)
+        for _ in range(30):
+            obs, *_ = env.step(1)
+        screen = env.unwrapped.render()
+        frames[str(crop)] = obs, screen
+        env.close()
+    obs, screen = frames["auto"]
+    assert screen.shape == (240, 256, 3) and obs.shape == (1, 84, 84)
+    assert np.array_equal(obs[0], to_gray84(screen[32:]))
+    assert screen[16:32].std() > 10  # the HUD's text is there to crop
+    obs, screen = frames["None"]
+    assert np.array_equal(obs[0], to_gray84(screen))
+    assert np.array_equal(frames["[100, 240]"][0][0], to_gray84(frames["[100, 240]"][1][100:]))
+    with pytest.raises(UserError, match="crop rows must satisfy"):
+        make_env("mario:SuperMarioBros-1-1-v0", crop=[0, 300])
+
+
 def test_the_catch_test_env_and_its_pong_frame():
     """tests/catch_env.py, the pixel tests' small game: a valid env; with ``pong_frame`` it
     has Pong's static white bars and a score that counts the points."""
