@@ -13,6 +13,7 @@ from a3c.algorithms import ALGORITHMS
 from a3c.cli import build_parser, launch_main, resolved
 from a3c.config import GROUPS, LearnerOptions, WorkerOptions
 from a3c.errors import UserError
+from a3c.presets import PRESETS
 from a3c.resolve import Resolved
 from a3c.settings import SETTINGS, settings_of, to_argv
 from tests.conftest import cli, config, free_port
@@ -47,7 +48,9 @@ def test_launch_help_shows_the_preset_beside_the_default(capsys):
     lr = ALGORITHMS["a3c"].defaults["lr"]  # the measured default, not the dataclass's 7e-4
     assert lr != 7e-4
     text = " ".join(launch_help(capsys).split())  # argparse wraps lines
-    assert f"(default: {lr}; preset CartPole-v1/a3c: 0.01)" in text
+    preset = PRESETS[("CartPole-v1", "a3c")]["lr"]
+    assert preset != lr
+    assert f"(default: {lr}; preset CartPole-v1/a3c: {preset})" in text
     text = " ".join(launch_help(capsys, "--env", "PongNoFrameskip-v4").split())
     assert "(default: 16; preset atari/a3c: 20)" in text  # --t-max
     text = " ".join(launch_help(capsys, "--no-preset").split())

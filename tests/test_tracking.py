@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from a3c.algorithms import ALGORITHMS
+from a3c.presets import PRESETS
 from tests.conftest import cli, free_port
 
 pytestmark = pytest.mark.slow
@@ -69,7 +71,9 @@ def test_wandb_offline_run_holds_the_metrics_config_and_summary(tmp_path):
     steps = [h["_step"] for h in history if "charts/SPS" in h]
     assert len(steps) >= 2 and steps == sorted(steps)  # one row per metrics row, by env step
     assert config["algo"] == "a3c" and config["env"] == "CartPole-v1"
-    assert config["optim"]["lr"] == 0.01  # the resolved config, the preset's value
+    # the resolved config: the preset's value, not the default
+    lr = PRESETS[("CartPole-v1", "a3c")]["lr"]
+    assert config["optim"]["lr"] == lr != ALGORITHMS["a3c"].defaults["lr"]
     assert final["stop_reason"] == "total_steps" and final["env_steps"] == summary["env_steps"]
     assert path.parent.name.endswith(summary["run_id"])
     assert not os.environ.get("WANDB_API_KEY")  # nothing could have left this machine
