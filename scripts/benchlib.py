@@ -186,4 +186,3 @@ def play_episodes(spec: str, episodes: int, seed: int, policy: Any = None
     finally:
         env.close()
     return out
-
