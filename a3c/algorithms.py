@@ -50,7 +50,7 @@ def _rollout_steps(cfg: TrainConfig, stats: Stats) -> int:
 def _episode_steps(cfg: TrainConfig, stats: Stats) -> int:
     """A gradient over whole episodes: the envs stepped in lockstep until the last of them
     ended, so at most envs x (their lengths, plus one reset step each)."""
-    return cfg.envs_per_worker * sum(length + 1 for _, length in stats.episodes)
+    return cfg.envs_per_worker * sum(ep.length + 1 for ep in stats.episodes)
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,12 @@ class TrainResult:
         return self.summary.get("eval_return_mean") if self.summary.get("eval_episodes") \
             else None
 
+    @property
+    def eval_success_rate(self) -> float | None:
+        """The share of the final evaluation's episodes that succeeded, for an env that puts
+        ``is_success`` in its info (None for others, or when the evaluation was skipped)."""
+        return self.summary.get("eval_success_rate")
+
 
 def env_spec(env: str | Callable[..., Any]) -> str:
     """The spec string that names ``env`` to every process: the string itself, or a

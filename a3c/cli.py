@@ -335,8 +335,11 @@ def cmd_eval(ns: argparse.Namespace) -> int:
     else:
         if table is not None:
             print(table)
+        rate = result["success_rate"]
         print(f"{result['env']}: {result['mean']:.2f} +/- {result['std']:.2f} over "
-              f"{result['episodes']} episodes (checkpoint {result['checkpoint']})")
+              f"{result['episodes']} episodes"
+              + ("" if rate is None else f", success in {rate:.0%}")
+              + f" (checkpoint {result['checkpoint']})")
     return 0
 
 

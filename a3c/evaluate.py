@@ -9,23 +9,17 @@ import numpy as np
 import torch
 
 from a3c.models import Model
+from a3c.protocol import Episode, success_rate
 from a3c.stepper import Stepper
 from envs import make_vec_env
 
 MAX_EVAL_ENVS = 32
 
 
-def evaluate(model: Model, spec: str, episodes: int, *, seed: int,
-             env_kwargs: dict[str, Any] | None = None, greedy: bool = False) -> list[float]:
-    """Returns of ``episodes`` episodes (see ``evaluate_episodes``)."""
-    return [ret for ret, _ in evaluate_episodes(model, spec, episodes, seed=seed,
-                                                env_kwargs=env_kwargs, greedy=greedy)]
-
-
 def evaluate_episodes(model: Model, spec: str, episodes: int, *, seed: int,
                       env_kwargs: dict[str, Any] | None = None, greedy: bool = False,
-                      tick: Callable[[int], None] | None = None) -> list[tuple[float, int]]:
-    """(return, length) of ``episodes`` episodes in the evaluation env (no training-only
+                      tick: Callable[[int], None] | None = None) -> list[Episode]:
+    """``episodes`` episodes (return, length, success) in the evaluation env (no training-only
     wrappers), each env running its fixed share of them; ``tick(done)`` runs after every step.
 
     Giving every env a quota (rather than keeping the first episodes to finish) avoids a
@@ -53,15 +47,15 @@ def evaluate_episodes(model: Model, spec: str, episodes: int, *, seed: int,
 
 
 def _play(stepper: Stepper, quota: np.ndarray, greedy: bool,
-          tick: Callable[[int], None] | None) -> list[tuple[float, int]]:
+          tick: Callable[[int], None] | None) -> list[Episode]:
     counted = np.zeros(len(quota), dtype=np.int64)
-    out: list[tuple[float, int]] = []
+    out: list[Episode] = []
     while (counted < quota).any():
         scores, _, next_state = stepper.policy()
         tr = stepper.advance(stepper.act(scores, greedy), next_state)
-        for i, ret, length in tr.episodes:
+        for i, ep in tr.episodes:
             if counted[i] < quota[i]:
-                out.append((float(ret), int(length)))
+                out.append(ep)
                 counted[i] += 1
         if tick is not None:
             tick(len(out))
@@ -118,8 +112,9 @@ def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None 
     model, cfg, file = load_model(path, env)
     spec = env or cfg.env
     greedy = greedy or model.greedy_only  # dqn and qlearn act on their best action
-    returns = evaluate(model, spec, episodes, seed=seed, env_kwargs=cfg.env_kwargs,
-                       greedy=greedy)
+    played = evaluate_episodes(model, spec, episodes, seed=seed, env_kwargs=cfg.env_kwargs,
+                               greedy=greedy)
+    returns = [ep.ret for ep in played]
     table = None
     if show_table:
         if not isinstance(model, QTable):
@@ -129,7 +124,8 @@ def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None 
             "table": table,
             "mean": statistics.fmean(returns),
             "std": statistics.pstdev(returns) if len(returns) > 1 else 0.0,
-            "min": min(returns), "max": max(returns), "greedy": greedy}
+            "min": min(returns), "max": max(returns), "greedy": greedy,
+            "success_rate": success_rate(played)}
 
 
 ARROWS = "\u2190\u2193\u2192\u2191"  # FrozenLake's actions: left, down, right, up

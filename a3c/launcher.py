@@ -317,8 +317,10 @@ def summary_text(s: dict[str, Any]) -> str:
     ]
     if s.get("eval_episodes"):
         how = "the most likely actions" if s.get("eval_greedy") else "actions sampled"
+        rate = s.get("eval_success_rate")
         lines.append(f"  evaluation: {s['eval_return_mean']:.2f} +/- {s['eval_return_std']:.2f} "
-                     f"over {s['eval_episodes']} episodes")
+                     f"over {s['eval_episodes']} episodes"
+                     + ("" if rate is None else f", success in {rate:.0%} of them"))
         lines.append(f"  (the stop rule judges the mean of the last {s.get('target_window')} "
                      f"training episodes; the evaluation plays {s['eval_episodes']} new episodes "
                      f"of the final parameters, {how})")

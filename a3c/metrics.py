@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from a3c.protocol import REASONS
+from a3c.protocol import REASONS, Episode
 
 # Rejections are counted by reason: the protocol's reasons, a bug while handling a message
 # ("internal", never expected), and a reply that could not be routed to a departed peer.
@@ -59,10 +59,14 @@ COLUMNS = (
     "transport/worker_wait_frac",
     # last, so that a run resumed from an older version keeps its columns in place
     "losses/action_std",  # Box actions: the Gaussian policy's mean standard deviation
+    # envs that report info["is_success"]: the share of the interval's episodes that succeeded
+    "charts/success_rate",
+    "eval/success_rate",
 )
 
 
-EPISODE_COLUMNS = ("wall_s", "env_steps", "return", "length", "worker")
+# success: 1 or 0 where the env reports info["is_success"], else empty
+EPISODE_COLUMNS = ("wall_s", "env_steps", "return", "length", "worker", "success")
 
 
 MAX_PENDING_ROWS = 100_000  # rows held while their file cannot be written (a full disk)
@@ -194,12 +198,13 @@ class MetricsLogger:
         self._episodes.flush()  # episodes first: a metrics row never runs ahead of them
         self._file.flush()
 
-    def episode(self, wall_s: float, env_steps: int, ret: float, length: int,
-                worker: str) -> None:
+    def episode(self, wall_s: float, env_steps: int, ep: Episode, worker: str) -> None:
         """One finished training episode: a row of episodes.csv and TensorBoard scalars."""
-        self._episodes.add([f"{wall_s:.3f}", env_steps, f"{ret:.6g}", length, worker])
-        self._scalar("charts/episode_return", ret, env_steps)
-        self._scalar("charts/episode_length", length, env_steps)
+        success = "" if ep.success is None else int(ep.success)
+        self._episodes.add([f"{wall_s:.3f}", env_steps, f"{ep.ret:.6g}", ep.length, worker,
+                            success])
+        self._scalar("charts/episode_return", ep.ret, env_steps)
+        self._scalar("charts/episode_length", ep.length, env_steps)
         if wall_s - self._last_flush >= 1.0:
             self._last_flush = wall_s
             self._episodes.flush()

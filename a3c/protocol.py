@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, TypeGuard
+from typing import Any, NamedTuple, TypeGuard
 
 import msgpack
 import numpy as np
@@ -257,20 +257,53 @@ def error_message(reason: str, detail: str, *, run_id: str = "", seq: int = 0) -
 MAX_EPISODES_PER_MESSAGE = 100_000
 
 
+class Episode(NamedTuple):
+    """One finished episode: its return, its length and, where the env says so, whether it
+    succeeded (``info["is_success"]`` at its last step, the key gymnasium-robotics and
+    stable-baselines3 use; None where the env has no such key)."""
+
+    ret: float
+    length: int
+    success: bool | None = None
+
+    def to_wire(self) -> list[Any]:
+        """[return, length] or, with a success flag, [return, length, success]."""
+        head = [self.ret, self.length]
+        return head if self.success is None else [*head, self.success]
+
+
+def parse_episode(ep: Any) -> Episode:
+    """An episode from the wire: [return, length] or [return, length, success]."""
+    if not (isinstance(ep, list) and len(ep) in (2, 3) and _finite_number(ep[0])
+            and _is_int(ep[1]) and ep[1] >= 0 and (len(ep) == 2 or isinstance(ep[2], bool))):
+        raise ProtocolError("body", f"bad episode {ep!r}")
+    return Episode(float(ep[0]), int(ep[1]), ep[2] if len(ep) == 3 else None)
+
+
+def success_rate(episodes: Sequence[Episode]) -> float | None:
+    """The share of the episodes that report success among those that report it at all;
+    None when none does."""
+    known = [e.success for e in episodes if e.success is not None]
+    return sum(known) / len(known) if known else None
+
+
 @dataclass
 class Stats:
     """What a worker reports with its payloads: env steps since its last report, finished
-    episodes as (return, length), its own steps per second, the seconds it spent waiting on
-    the wire since its last report, and loss terms by name."""
+    episodes, its own steps per second, the seconds it spent waiting on the wire since its
+    last report, and loss terms by name."""
 
     steps: int = 0
-    episodes: list[tuple[float, int]] = field(default_factory=list)
+    episodes: list[Episode] = field(default_factory=list)
     sps: float = 0.0
     wait_s: float = 0.0
     losses: dict[str, float] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        self.episodes = [Episode(*e) for e in self.episodes]  # (return, length) tuples too
+
     def to_body(self) -> dict[str, Any]:
-        return {"steps": self.steps, "episodes": [list(e) for e in self.episodes],
+        return {"steps": self.steps, "episodes": [e.to_wire() for e in self.episodes],
                 "sps": self.sps, "wait_s": self.wait_s, "losses": self.losses}
 
 
@@ -288,13 +321,8 @@ def parse_stats(body: Mapping[str, Any]) -> Stats:
     if not _finite_number(wait_s) or wait_s < 0:
         raise ProtocolError("body", f"bad wait_s {wait_s!r}")
     if not isinstance(episodes, list) or len(episodes) > MAX_EPISODES_PER_MESSAGE:
-        raise ProtocolError("body", "episodes must be a list of [return, length]")
-    parsed = []
-    for ep in episodes:
-        if not (isinstance(ep, list) and len(ep) == 2 and _finite_number(ep[0])
-                and _is_int(ep[1]) and ep[1] >= 0):
-            raise ProtocolError("body", f"bad episode {ep!r}")
-        parsed.append((float(ep[0]), int(ep[1])))
+        raise ProtocolError("body", "episodes must be a list of [return, length(, success)]")
+    parsed = [parse_episode(ep) for ep in episodes]
     if not isinstance(losses, dict) or len(losses) > 64 or not all(
             isinstance(k, str) and _finite_number(v) for k, v in losses.items()):
         raise ProtocolError("body", "losses must map names to finite numbers")
@@ -321,16 +349,34 @@ def parse_eval_request(body: Mapping[str, Any]) -> EvalRequest:
     return EvalRequest(ident, episodes, seed, greedy)
 
 
-def parse_evaluated(body: Mapping[str, Any]) -> tuple[int, list[float], list[int]]:
-    """The evaluation id, returns and lengths an EVALUATED message reports."""
+def parse_evaluated(body: Mapping[str, Any]) -> tuple[int, list[Episode]]:
+    """The evaluation id and the episodes an EVALUATED message reports: returns and lengths
+    of one size, and optionally successes (true, false or null per episode)."""
     ident, returns, lengths = body.get("id"), body.get("returns"), body.get("lengths")
+    successes = body.get("successes")
     if not _is_int(ident) or not isinstance(returns, list) or not isinstance(lengths, list) \
             or len(returns) != len(lengths) or len(returns) > MAX_EPISODES_PER_MESSAGE:
         raise ProtocolError("body", "evaluated needs id, and returns and lengths of one size")
     if not all(_finite_number(r) for r in returns) or not all(
             _is_int(n) and n >= 0 for n in lengths):
         raise ProtocolError("body", "evaluated returns must be finite, lengths counts")
-    return ident, [float(r) for r in returns], [int(n) for n in lengths]
+    if successes is None:
+        successes = [None] * len(returns)
+    elif not isinstance(successes, list) or len(successes) != len(returns) or not all(
+            x is None or isinstance(x, bool) for x in successes):
+        raise ProtocolError("body", "evaluated successes must be one true, false or null "
+                                    "per episode")
+    return ident, [Episode(float(r), int(n), x)
+                   for r, n, x in zip(returns, lengths, successes, strict=True)]
+
+
+def evaluated_body(ident: int, episodes: Sequence[Episode]) -> dict[str, Any]:
+    """The body of an EVALUATED message (``parse_evaluated``'s inverse)."""
+    body: dict[str, Any] = {"id": ident, "returns": [e.ret for e in episodes],
+                            "lengths": [e.length for e in episodes]}
+    if any(e.success is not None for e in episodes):
+        body["successes"] = [e.success for e in episodes]
+    return body
 
 
 def _finite_number(x: Any) -> bool:

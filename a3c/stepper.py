@@ -13,6 +13,9 @@ Actions are stored as the model's head sampled them and given to the env through
 ``to_env`` (clipped to a Box's bounds, or squashed). With a ``NormDelta`` (a training worker
 under --norm-obs or --norm-reward) every observation is added to the worker's statistics and
 the rewards handed back are the normalized ones; episode returns stay the env's own.
+
+An env that puts ``is_success`` in its info (gymnasium-robotics, Mario's flag) has each
+episode's success read at the episode's last step.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import torch
 
 from a3c.models import Model, State
 from a3c.normalize import NormDelta
+from a3c.protocol import Episode
 
 
 @dataclass
@@ -36,7 +40,7 @@ class Transition:
     done: np.ndarray
     valid: np.ndarray
     ended: np.ndarray  # indices of the envs whose (learning) episode ended at this step
-    episodes: list[tuple[int, float, int]]  # whole episodes that ended: (env, return, length)
+    episodes: list[tuple[int, Episode]]  # whole episodes that ended: (env, episode)
 
 
 class Stepper:
@@ -55,7 +59,7 @@ class Stepper:
         self.prev_done = np.zeros(self.n, dtype=bool)
         self.ep_return = np.zeros(self.n, dtype=np.float64)
         self.ep_length = np.zeros(self.n, dtype=np.int64)
-        self.finished: list[tuple[float, int]] = []
+        self.finished: list[Episode] = []
         # Family envs report whole episodes in info["episode"] (real scores over whole games,
         # below episodic-life and reward-clipping wrappers); other envs: count the rewards.
         self.info_episodes = venv.metadata.get("episode_stats") == "info"
@@ -84,19 +88,21 @@ class Stepper:
         self.ep_return += reward
         self.ep_length += valid
         ended = np.flatnonzero(done)
-        episodes: list[tuple[int, float, int]] = []
+        episodes: list[tuple[int, Episode]] = []
         if self.info_episodes:
             if "_episode" in info:
                 for i in np.flatnonzero(info["_episode"]):
-                    episodes.append((int(i), float(info["episode"]["r"][i]),
-                                     int(info["episode"]["l"][i])))
+                    episodes.append((int(i), Episode(float(info["episode"]["r"][i]),
+                                                     int(info["episode"]["l"][i]),
+                                                     success_of(info, int(i)))))
         else:
-            episodes = [(int(i), float(self.ep_return[i]), int(self.ep_length[i]))
+            episodes = [(int(i), Episode(float(self.ep_return[i]), int(self.ep_length[i]),
+                                         success_of(info, int(i))))
                         for i in ended]
         if ended.size:
             self.ep_return[ended] = 0.0
             self.ep_length[ended] = 0
-        self.finished.extend((ret, length) for _, ret, length in episodes)
+        self.finished.extend(ep for _, ep in episodes)
         if next_state is not None:
             if self.prev_done.any():
                 keep = torch.from_numpy(valid.astype(np.float32)).unsqueeze(-1)
@@ -109,10 +115,21 @@ class Stepper:
             reward = self.norm.reward(reward, done, valid)
         return Transition(reward, np.asarray(terminated), done, valid, ended, episodes)
 
-    def take_finished(self) -> list[tuple[float, int]]:
-        """Episodes (return, length) finished since the last call."""
+    def take_finished(self) -> list[Episode]:
+        """Episodes finished since the last call."""
         out, self.finished = self.finished, []
         return out
+
+
+def success_of(info: dict, i: int) -> bool | None:
+    """Env ``i``'s ``is_success`` in a vector env's info, if it reported one this step."""
+    flags = info.get("is_success")
+    if flags is None:
+        return None
+    mask = info.get("_is_success")
+    if mask is not None and not mask[i]:
+        return None
+    return bool(flags[i])
 
 
 def epsilon_greedy(q: torch.Tensor, eps: float, rng: np.random.Generator) -> np.ndarray:

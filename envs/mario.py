@@ -15,6 +15,8 @@ Spec: ``mario:SuperMarioBros[-W-S]-vN`` (v0 original graphics ... v3 rectangles)
 ``actions`` kwarg: ``SIMPLE_MOVEMENT`` (default), ``RIGHT_ONLY`` or ``COMPLEX_MOVEMENT``.
 Preprocessing: frame skip 4 with a max over the last two frames, the HUD cropped off, 84x84
 grayscale, rewards scaled by 1/15 for training (the env's reward is in [-15, 15] per frame).
+``info["is_success"]`` is ``flag_get``: episodes.csv and the evaluations report the share of
+episodes that reach the flag.
 
 ``crop``: keep rows [top, bottom) of the 240-row screen. ``"auto"`` (the default) drops rows
 0-31, the status bar (score, coins, world, the clock ticking down): the static and changing
@@ -132,7 +134,9 @@ class MarioEnv(gym.Env):
 
     def step(self, action: Any) -> Any:
         obs, reward, done, info = self.nes.step(self.bytes[int(action)])
-        return obs.copy(), float(reward), bool(done), False, dict(info)
+        info = dict(info)
+        info["is_success"] = bool(info.get("flag_get", False))  # episodes record it at the end
+        return obs.copy(), float(reward), bool(done), False, info
 
     def render(self) -> np.ndarray:
         return self.nes.screen.copy()

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from a3c.config import TrainConfig
-from a3c.protocol import EVAL, Message
+from a3c.protocol import EVAL, Episode, Message
 from a3c.transport import name_of
 from learner.base import Rule
 
@@ -36,7 +36,7 @@ class Share:
     seed: int
     sent: bool = False
     done: int = 0  # episodes played, from the worker's heartbeats
-    results: list[tuple[float, int]] | None = None
+    results: list[Episode] | None = None
     given_up: bool = False
 
 
@@ -65,11 +65,11 @@ class Evaluation:
     def open_shares(self) -> dict[bytes, Share]:
         return {w: s for w, s in self.shares.items() if s.results is None and not s.given_up}
 
-    def episodes(self) -> list[tuple[float, int]]:
+    def episodes(self) -> list[Episode]:
         return [e for s in self.shares.values() if s.results is not None for e in s.results]
 
     def returns(self) -> list[float]:
-        return [ret for ret, _ in self.episodes()]
+        return [ep.ret for ep in self.episodes()]
 
     def status(self, now: float) -> dict[str, object]:
         return {"id": self.id, "kind": self.kind, "version": self.version,
@@ -134,7 +134,7 @@ class Evaluator:
         if ev is not None and ident == ev.id and isinstance(done, int) and identity in ev.shares:
             ev.shares[identity].done = max(0, min(done, ev.shares[identity].episodes))
 
-    def report(self, identity: bytes, ident: int, episodes: list[tuple[float, int]]) -> bool:
+    def report(self, identity: bytes, ident: int, episodes: list[Episode]) -> bool:
         """A worker's results; False if they answer nothing asked (another evaluation, the
         wrong number of episodes)."""
         ev = self.current

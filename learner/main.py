@@ -27,6 +27,7 @@ from a3c.keys import server_keys, start_authenticator
 from a3c.metrics import MetricsLogger
 from a3c.models import build_model, configure_torch, signature_extra
 from a3c.params import model_signature
+from a3c.protocol import Episode, success_rate
 from a3c.resolve import Resolved
 from a3c.runs import RunDir, RunLock, atomic_write, default_run_dir, trim_rows
 from a3c.settings import nested, target_value
@@ -200,8 +201,9 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
     log(f"stopped ({reason}) after {c.env_steps:,} env steps, {c.updates:,} updates, "
         f"{c.train_wall_s:.1f}s; checkpoint {newest or 'none written'}"
         + ("" if ckpt else " (the final one could not be written)"))
-    returns = (_final_evaluation(run, server)
-               if reason not in ("interrupted", "checkpoint_failed") else [])
+    played = (_final_evaluation(run, server)
+              if reason not in ("interrupted", "checkpoint_failed") else [])
+    returns = [ep.ret for ep in played]
     server.stop_workers()
     cfg, folder = run.cfg, run.folder
     summarized = run.write_summary({
@@ -213,6 +215,7 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         "eval_return_mean": _mean(returns) if returns else None,
         "eval_return_std": _std(returns) if returns else None,
         "eval_episodes": len(returns),
+        "eval_success_rate": success_rate(played),
         "eval_greedy": cfg.stop.eval_greedy or run.rule.model.greedy_only,
         "target_window": cfg.stop.target_window,
         "best_eval": run.best,
@@ -239,7 +242,7 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
     return 0 if reason != "interrupted" else 130
 
 
-def _final_evaluation(run: LearnerRun, server: LearnerServer) -> list[float]:
+def _final_evaluation(run: LearnerRun, server: LearnerServer) -> list[Episode]:
     """--eval-episodes episodes of the final policy, spread over the live workers; what no
     worker played (none left, one lost) the learner plays itself."""
     cfg, reporter = run.cfg, server.reporter
@@ -273,10 +276,13 @@ def _final_evaluation(run: LearnerRun, server: LearnerServer) -> list[float]:
                                           env_kwargs=cfg.env_kwargs,
                                           greedy=cfg.stop.eval_greedy, tick=tick)
         server.evaluator.current = None
-    returns = [ret for ret, _ in ev.episodes()]
+    played = ev.episodes()
+    returns = [ep.ret for ep in played]
+    rate = success_rate(played)
     log(f"evaluation over {len(returns)} episodes in {time.monotonic() - t0:.1f}s: "
-        f"{_mean(returns):.2f} +/- {_std(returns):.2f}")
-    return returns
+        f"{_mean(returns):.2f} +/- {_std(returns):.2f}"
+        + ("" if rate is None else f", success in {rate:.0%}"))
+    return played
 
 
 def _thread_failed(args: threading.ExceptHookArgs) -> None:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from a3c.metrics import COLUMNS, REJECT_COUNTERS, MetricsLogger
+from a3c.protocol import Episode, success_rate
 from a3c.runs import process_start, write_json
 from a3c.status import plain_line
 from learner.base import Outcome
@@ -30,8 +31,7 @@ class Interval:
     start: float
     steps0: int
     updates0: int
-    returns: list[float] = field(default_factory=list)
-    lengths: list[int] = field(default_factory=list)
+    episodes: list[Episode] = field(default_factory=list)
     losses: dict[str, list[float]] = field(default_factory=dict)
     staleness: list[int] = field(default_factory=list)
     bytes_in: int = 0
@@ -68,13 +68,11 @@ class Reporter:
         self.action_std: float | None = None  # a Gaussian policy's, as last logged
         self.state = "training"
 
-    def episode(self, ret: float, length: int, worker: str) -> None:
-        self.interval.returns.append(ret)
-        self.interval.lengths.append(length)
+    def episode(self, ep: Episode, worker: str) -> None:
+        self.interval.episodes.append(ep)
         if self.metrics is not None:
             try:
-                self.metrics.episode(self.run.wall_s(), self.run.counters.env_steps, ret,
-                                     length, worker)
+                self.metrics.episode(self.run.wall_s(), self.run.counters.env_steps, ep, worker)
             except OSError as e:
                 self.run.write_failed("episodes.csv", e)
 
@@ -89,7 +87,8 @@ class Reporter:
         self.interval.evaluation = {
             "eval/mean_return": _mean(returns),
             "eval/std_return": statistics.pstdev(returns) if len(returns) > 1 else None,
-            "eval/episodes": float(len(returns))}
+            "eval/episodes": float(len(returns)),
+            "eval/success_rate": success_rate(ev.episodes())}
         self.write_metrics(time.monotonic())
         self.log(f"evaluation {ev.id}: {self.eval_line(ev)}")
 
@@ -99,8 +98,10 @@ class Reporter:
         if not returns:
             return f"no episodes came back (version {ev.version})"
         std = statistics.pstdev(returns) if len(returns) > 1 else 0.0
+        rate = success_rate(ev.episodes())
         return (f"{statistics.fmean(returns):.2f} +/- {std:.2f} over {len(returns)} episodes "
-                f"(version {ev.version}, {ev.env_steps:,} env steps, "
+                + ("" if rate is None else f"(success in {rate:.0%}) ")
+                + f"(version {ev.version}, {ev.env_steps:,} env steps, "
                 f"{time.monotonic() - ev.started:.1f}s)")
 
     def periodic(self, now: float) -> None:
@@ -121,8 +122,9 @@ class Reporter:
         live = len(self.roster)
         rejected = c.rejected
         values: dict[str, float | None] = {
-            "charts/episodic_return": _mean(iv.returns),
-            "charts/episodic_length": _mean(iv.lengths),
+            "charts/episodic_return": _mean([ep.ret for ep in iv.episodes]),
+            "charts/episodic_length": _mean([ep.length for ep in iv.episodes]),
+            "charts/success_rate": success_rate(iv.episodes),
             "charts/return_window": self.run.stop.window(),
             "charts/episodes": float(c.episodes),
             "charts/SPS": self.rates[0],

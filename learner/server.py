@@ -273,11 +273,11 @@ class LearnerServer:
 
     def on_evaluated(self, identity: bytes, msg: Message) -> None:
         """A worker's evaluation episodes; answered with parameters (or, at the end, STOP)."""
-        ident, returns, lengths = parse_evaluated(msg.body)
-        accepted = self.evaluator.report(identity, ident, list(zip(returns, lengths, strict=True)))
+        ident, episodes = parse_evaluated(msg.body)
+        accepted = self.evaluator.report(identity, ident, episodes)
         if not accepted and not 0 < ident < self.evaluator.ids:  # not a superseded one
             raise ProtocolError("unexpected", f"no evaluation share {ident} of "
-                                              f"{len(returns)} episodes is open for this worker")
+                                              f"{len(episodes)} episodes is open for this worker")
         self.replies[identity] = msg.seq
 
     def apply(self, outcome: Outcome) -> None:
@@ -302,10 +302,10 @@ class LearnerServer:
         self.counters.env_steps += stats.steps
         self.roster.record(entry, stats)
         self.reporter.interval.wait_s += stats.wait_s
-        for ret, length in stats.episodes:
+        for ep in stats.episodes:
             self.counters.episodes += 1
-            self.stop.add_return(ret)
-            self.reporter.episode(ret, length, entry.name)
+            self.stop.add_return(ep.ret)
+            self.reporter.episode(ep, entry.name)
 
     def flush_replies(self) -> None:
         """Answer every released worker: the newest parameters if its copy is older, else an

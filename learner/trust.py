@@ -85,7 +85,7 @@ class Trust:
         elif len(eps) > steps:
             raise ProtocolError("counts", f"{len(eps)} episodes ended in {steps} env steps")
         lo, hi = self.reward_range or (-math.inf, math.inf)
-        for ret, length in eps:
+        for ret, length, _ in eps:
             if length < 1 or (self.max_length is not None and length > self.max_length):
                 raise ProtocolError("counts", f"an episode of {length} steps (this env's "
                                               f"limit: {self.max_length or 'none'})")
@@ -93,7 +93,7 @@ class Trust:
                 raise ProtocolError("counts", f"a return of {ret:.6g} over {length} steps is "
                                               f"outside this env's reward range [{lo}, {hi}] "
                                               "per step")
-        total = sum(length for _, length in eps)
+        total = sum(ep.length for ep in eps)
         if backing.lengths + total > backing.steps + steps + self.allowance:
             raise ProtocolError("counts", f"episodes of {backing.lengths + total} steps in all "
                                           f"from a worker counted for {backing.steps + steps}")

@@ -83,6 +83,29 @@ def episodes_mean_at(run_dir: Path, steps: float, last: int = 100) -> float | No
     return sum(returns[-last:]) / last if len(returns) >= last else None
 
 
+def successes_line(run_dir: Path, every_s: float = 600.0) -> str | None:
+    """When the env reports success (episodes.csv's success column): the training time and
+    env steps of the first successful episode, and the share of successes per ``every_s``
+    seconds of training."""
+    with (run_dir / "episodes.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r.get("success") in ("0", "1")]
+    if not rows:
+        return None
+    first = next((r for r in rows if r["success"] == "1"), None)
+    head = ("no training episode succeeded" if first is None else
+            f"first successful training episode after {float(first['wall_s']) / 60:.1f} min "
+            f"({int(first['env_steps']):,} env steps)")
+    shares = []
+    end = max(float(r["wall_s"]) for r in rows)
+    t = 0.0
+    while t < end:
+        part = [r["success"] == "1" for r in rows if t <= float(r["wall_s"]) < t + every_s]
+        shares.append(f"{sum(part) / len(part):.1%}" if part else "-")
+        t += every_s
+    return (f"{head}; successful training episodes per {every_s / 60:.0f} min: "
+            f"{', '.join(shares)}")
+
+
 def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port: int,
                          eval_episodes: int = 100, info_keys: tuple[str, ...] = ()) -> None:
     """The command line of the "return reached after N minutes" benchmarks."""
@@ -109,10 +132,11 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
                  "--time-limit", str(a.minutes * 60), "--eval-episodes", str(a.eval_episodes),
                  "--bind", f"tcp://127.0.0.1:{port}", *a.extra, timeout=a.minutes * 60 + 600)
     s, rows = run.summary, run.rows
-    sps = [v for w, v in series(rows, "charts/SPS") if w > 10]
     print(f"{a.algo} on {a.env}, {a.workers} workers, run folder {run_dir}")
+    # steps over the whole training time: PPO's steps arrive in whole rollouts, so most
+    # metrics intervals count none and a median over them says 0
     print(f"env steps {s['env_steps']:,} in {s['wall_s']:.0f} s "
-          f"({statistics.median(sps) if sps else 0:,.0f} steps/s median), "
+          f"({s['env_steps'] / max(s['wall_s'], 1e-9):,.0f} steps/s), "
           f"{s['updates']:,} updates, {s['episodes']:,} episodes")
     for minute in (1, 2, 5, 10, 15, 20, 30, 60):
         if minute * 60 <= s["wall_s"] + 1:
@@ -126,9 +150,14 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
             print(f"  mean training return at {mark:,.0f} env steps: "
                   f"{'-' if v is None else f'{v:.2f}'} (window), "
                   f"{'-' if m is None else f'{m:.2f}'} (last 100 episodes)")
+    line = successes_line(run_dir)
+    if line:
+        print(line)
     if s["eval_episodes"]:
+        rate = s.get("eval_success_rate")
         print(f"final evaluation: {s['eval_return_mean']:.2f} +/- {s['eval_return_std']:.2f} "
-              f"over {s['eval_episodes']} episodes")
+              f"over {s['eval_episodes']} episodes"
+              + ("" if rate is None else f", success (info['is_success']) in {rate:.0%}"))
     if info_keys and a.eval_episodes:
         sys.path.insert(0, str(ROOT))
         from a3c.api import load_policy

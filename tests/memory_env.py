@@ -3,7 +3,8 @@
 In each, the observation of the step whose action is judged holds nothing about the right
 answer; it was shown earlier in the episode. The best a memoryless policy can do is stated per
 task, so a test or a benchmark can tell memory from luck. Every episode's return is 1 for a
-right answer and 0 otherwise (the T-maze: 0 also for running out of time).
+right answer and 0 otherwise (the T-maze: 0 also for running out of time). The judged step's
+info says whether the answer was right (``is_success``); the T-maze's timeout says nothing.
 
 - ``Recall``: a cue (one of ``cues``) shown once, then ``delay`` blank steps, then a query:
   the action must name the cue. Memoryless best: 1 / cues.
@@ -62,7 +63,8 @@ class Recall(_Memory):
 
     def step(self, action):
         if self.t == self.delay + 1:
-            return self._blank(), float(int(action) == self.cue), True, False, {}
+            right = int(action) == self.cue
+            return self._blank(), float(right), True, False, {"is_success": right}
         self.t += 1
         return self._obs(), 0.0, False, False, {}
 
@@ -99,7 +101,8 @@ class TMaze(_Memory):
         action = int(action)
         self.t += 1
         if self.pos == self.length and action in (1, 2):
-            return self._blank(), float(action - 1 == self.cue), True, False, {}
+            right = action - 1 == self.cue
+            return self._blank(), float(right), True, False, {"is_success": right}
         if action == 0 and self.pos < self.length:
             self.pos += 1
         return self._obs(), 0.0, False, self.t >= 3 * self.length, {}

@@ -53,8 +53,10 @@ def test_train_takes_an_importable_callable_and_an_lstm_policy_carries_state(tmp
     assert api.env_spec(short_recall) == "tests.memory_env:short_recall"
     result = train(short_recall, "a3c", workers=1, seed=2, run_dir=str(tmp_path / "run"),
                    lstm=True, target_return=0.95, target_window=100, total_steps=400_000,
-                   eval_episodes=0)
+                   eval_episodes=20)
     assert result.solved, result.summary
+    # Recall's info says whether the answer was right: the same as its return of 1
+    assert result.eval_success_rate == pytest.approx(result.eval_return)
     policy = load_policy(result.run_dir / "checkpoints")
     assert policy.recurrent
     env, right = short_recall(), 0

@@ -490,6 +490,21 @@ def test_mario_reports_real_positions_and_ends_with_a_death():
             break
     assert terminated and not truncated
     assert info["x_pos"] > x0 and "episode" in info
+    assert info["is_success"] is False and not info["flag_get"]  # a death is no success
+    env.close()
+
+
+def test_mario_reaching_the_flag_is_a_success():
+    """``is_success`` is ``flag_get``: the game's mode byte set to "end of world" (what the
+    flag pole sets) ends the episode with both true."""
+    need("gym_super_mario_bros")
+    env = make_env("mario:SuperMarioBros-1-1-v0", frame_skip=1)
+    env.reset(seed=0)
+    _, _, terminated, _, info = env.step(1)
+    assert not terminated and info["is_success"] is False
+    env.unwrapped.nes.ram[0x0770] = 2
+    _, _, terminated, _, info = env.step(1)
+    assert terminated and info["flag_get"] and info["is_success"] is True
     env.close()
 
 

@@ -39,6 +39,7 @@ def test_launch_two_workers_learns_cartpole(tmp_path):
     s = summary(run_dir)
     assert s["solved"] and s["return_window"] >= 195, s
     assert s["env_steps"] <= 1_500_000 and s["eval_episodes"] == 20
+    assert s["eval_success_rate"] is None  # CartPole reports no info["is_success"]
     assert "solved: mean return" in proc.stdout
 
 

@@ -101,7 +101,9 @@ def test_lstm_state_kept_through_reset_step_then_zeroed():
             zero = bool(torch.all(st[e] == 0))
             assert zero == (not valids[t, e]), (t, e)  # zero exactly after a reset step
     finished = stepper.take_finished()
-    assert sorted(finished) == [(3.0, 3), (3.0, 3), (4.0, 4), (4.0, 4)]
+    assert sorted((ep.ret, ep.length) for ep in finished) == [(3.0, 3), (3.0, 3), (4.0, 4),
+                                                               (4.0, 4)]
+    assert all(ep.success is None for ep in finished)  # the env reports no is_success
 
 
 def test_rollout_bootstraps_from_final_observation_and_masks_reset_steps():

@@ -16,7 +16,7 @@ from a3c.checkpoint import load_checkpoint
 from a3c.config import TrainConfig
 from a3c.models import build_model
 from a3c.normalize import NORM_PRIOR, Moments, NormDelta, RunningNorm, merge_moments
-from a3c.protocol import Message, ProtocolError, Stats
+from a3c.protocol import Episode, Message, ProtocolError, Stats
 from a3c.settings import from_dict
 from a3c.stepper import Stepper
 from envs import EnvInfo
@@ -131,7 +131,7 @@ def test_workers_learn_from_scaled_rewards_and_report_the_envs_own_returns():
     stepper = Stepper(venv, model, seed=0, norm=NormDelta(model.norm, 2, 0.9))
     rewards = [stepper.advance(np.zeros(2, np.int64), None).reward for _ in range(6)]
     np.testing.assert_allclose(rewards[0], [0.5, 0.5], rtol=1e-6)  # 1 / 2
-    assert stepper.take_finished() == [(4.0, 4), (4.0, 4)]
+    assert stepper.take_finished() == [Episode(4.0, 4), Episode(4.0, 4)]
 
 
 def test_norm_obs_refuses_pixels():

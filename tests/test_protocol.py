@@ -9,7 +9,21 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from a3c import protocol as P
-from a3c.protocol import Message, ProtocolError, Stats, decode, encode, parse_stats, require
+from a3c.protocol import (
+    EVALUATED,
+    STATS,
+    Episode,
+    Message,
+    ProtocolError,
+    Stats,
+    decode,
+    encode,
+    evaluated_body,
+    parse_evaluated,
+    parse_stats,
+    require,
+    success_rate,
+)
 
 
 def header_of(msg: Message) -> dict:
@@ -115,12 +129,16 @@ def test_require_checks_names_shapes_and_dtypes():
 
 
 def test_stats_round_trip_and_rejections():
-    s = Stats(steps=10, episodes=[(1.5, 3), (-2.0, 7)], sps=5.0, wait_s=0.1,
-              losses={"value_loss": 0.25})
-    assert parse_stats(s.to_body()) == s
+    s = Stats(steps=10, episodes=[Episode(1.5, 3), Episode(-2.0, 7, True),
+                                  Episode(0.0, 2, False)],
+              sps=5.0, wait_s=0.1, losses={"value_loss": 0.25})
+    body = s.to_body()
+    assert body["episodes"] == [[1.5, 3], [-2.0, 7, True], [0.0, 2, False]]
+    assert parse_stats(decode(encode(Message(STATS, body=body))).body) == s
     for body in [{"steps": -1}, {"steps": 1.5}, {"sps": float("nan")}, {"episodes": "x"},
                  {"episodes": [[1.0]]}, {"episodes": [[float("inf"), 3]]},
-                 {"episodes": [[1.0, -3]]}, {"losses": {"a": "b"}}, {"losses": [1]},
+                 {"episodes": [[1.0, -3]]}, {"episodes": [[1.0, 3, 1]]},
+                 {"episodes": [[1.0, 3, True, 4]]}, {"losses": {"a": "b"}}, {"losses": [1]},
                  {"wait_s": -1.0}]:
         with pytest.raises(ProtocolError) as e:
             parse_stats(body)
@@ -198,3 +216,18 @@ def test_float16_wire_saturates_instead_of_overflowing_to_inf():
     grad = np.array([1e6, -1e6, 1.0], dtype=np.float32)
     got = decode(enc(Message("gradients", tensors={"grad": grad}), "float16")).tensors["grad"]
     assert np.isfinite(got).all() and got[0] == np.finfo(np.float16).max and got[2] == 1.0
+
+
+def test_evaluated_bodies_round_trip_with_and_without_successes():
+    plain = [Episode(1.0, 4), Episode(-2.5, 9)]
+    flagged = [Episode(1.0, 4, True), Episode(0.0, 9, False), Episode(3.0, 1)]
+    for episodes in (plain, flagged):
+        body = decode(encode(Message(EVALUATED, body=evaluated_body(7, episodes)))).body
+        assert parse_evaluated(body) == (7, episodes)
+    assert "successes" not in evaluated_body(7, plain)  # what older learners read
+    assert success_rate(flagged) == 0.5 and success_rate(plain) is None
+    good = {"id": 1, "returns": [1.0, 2.0], "lengths": [3, 4]}
+    for successes in ([True], [1, 0], "yes", [True, "no"]):
+        with pytest.raises(ProtocolError) as e:
+            parse_evaluated({**good, "successes": successes})
+        assert e.value.reason == "body"

@@ -14,7 +14,7 @@ from a3c.config import TrainConfig
 from a3c.evaluate import evaluate_episodes
 from a3c.models import Model, build_model
 from a3c.params import FlatParams
-from a3c.protocol import EvalRequest
+from a3c.protocol import Episode, EvalRequest
 
 
 class EvalPlayer:
@@ -27,8 +27,8 @@ class EvalPlayer:
         self.flat: FlatParams | None = None
 
     def play(self, params: np.ndarray, request: EvalRequest,
-             tick: Callable[[int], None]) -> list[tuple[float, int]]:
-        """(return, length) of ``request.episodes`` episodes with ``params``."""
+             tick: Callable[[int], None]) -> list[Episode]:
+        """``request.episodes`` episodes with ``params``."""
         if self.model is None:  # built on the first share
             self.model = build_model(self.cfg, *self.spaces)
             self.flat = FlatParams(self.model)

@@ -38,6 +38,7 @@ from a3c.protocol import (
     Message,
     ProtocolError,
     Stats,
+    evaluated_body,
     parse_eval_request,
     require,
 )
@@ -322,9 +323,8 @@ class Worker:
         episodes = s.evaluator.play(msg.tensors["params"], request, tick)
         self.log(f"evaluated version {msg.version}: {len(episodes)} episodes in "
                  f"{time.monotonic() - started:.1f}s")
-        return client.request(Message(EVALUATED, version=s.version, body={
-            "id": request.id, "returns": [r for r, _ in episodes],
-            "lengths": [n for _, n in episodes]}))
+        return client.request(Message(EVALUATED, version=s.version,
+                                      body=evaluated_body(request.id, episodes)))
 
 
 def _raise_shutdown(signum: int, frame: FrameType | None) -> None:
