@@ -174,4 +174,8 @@ FAMILY = register_family(Family(
     "mario", "Super Mario Bros. (gym-super-mario-bros on nes-py)",
     ("mario:SuperMarioBros-1-1-v0", "mario:SuperMarioBros-v0"), prefixed("mario"), make,
     extra="mario", modules=("gym_super_mario_bros", "nes_py"), pixel=True,
-    records_episodes=True))
+    records_episodes=True,
+    # PPO: 4 envs per worker, so two workers' 128-step rollouts make CleanRL's Atari batch of
+    # 1,024 steps. The emulator, not the network, bounds a worker (about 115 env steps/s),
+    # and 16 envs made an update every 22 s: 53 updates in 20 minutes, too few to move.
+    presets={"ppo": {"envs_per_worker": 4}}))

@@ -96,6 +96,10 @@ def test_pixel_families_get_the_pixel_presets_under_their_own():
             assert frame_stack(spec, {"frame_stack": 4}) == 1
     assert preset_for("PongNoFrameskip-v4", "a3c")[0]["t_max"] == 20  # atari's own, on top
     assert preset_for("VizdoomBasic-v1", "a3c")[0]["t_max"] == 5
+    # Mario's PPO: the pixel preset with fewer envs per worker (the emulator bounds a worker)
+    mario = preset_for("mario:SuperMarioBros-1-1-v0", "ppo")
+    assert mario[0]["envs_per_worker"] == 4 and mario[0]["t_max"] == 128, mario
+    assert mario[1] == "preset mario/ppo"
 
 
 def test_measured_defaults_are_settings_their_algorithm_reads_and_the_paper_keeps_each():
