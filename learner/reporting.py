@@ -99,9 +99,9 @@ class Reporter:
             return f"no episodes came back (version {ev.version})"
         std = statistics.pstdev(returns) if len(returns) > 1 else 0.0
         rate = success_rate(ev.episodes())
-        return (f"{statistics.fmean(returns):.2f} +/- {std:.2f} over {len(returns)} episodes "
-                + ("" if rate is None else f"(success in {rate:.0%}) ")
-                + f"(version {ev.version}, {ev.env_steps:,} env steps, "
+        return (f"{statistics.fmean(returns):.2f} +/- {std:.2f} over {len(returns)} episodes"
+                + ("" if rate is None else f", success in {rate:.0%}")
+                + f" (version {ev.version}, {ev.env_steps:,} env steps, "
                 f"{time.monotonic() - ev.started:.1f}s)")
 
     def periodic(self, now: float) -> None:

@@ -12,6 +12,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from a3c.errors import UserError
+from a3c.protocol import Episode
 from a3c.stepper import Stepper
 from envs import env_info, family_of, frame_stack, make_env, make_vec_env, one_per_process
 from envs.trading import (
@@ -460,7 +461,7 @@ def test_episodic_life_ends_episodes_per_life_and_records_whole_games():
     # (one after each end) do not count; a whole game of 12 rewards is one reported episode
     assert dones >= 4
     finished = stepper.take_finished()
-    assert finished[0] == (12.0, 12) and len(finished) == 2
+    assert finished[0] == Episode(12.0, 12) and len(finished) == 2
     assert base.resets == 1 + len(finished)  # only a finished game reset the emulator
 
 

@@ -167,5 +167,5 @@ def test_pg_uses_every_episode_once_and_whole(lstm):
         assert np.isfinite(tensors["grad"]).all()
         used += stats["batch_steps"]
     finished = stepper.take_finished()
-    assert used == sum(length for _, length in finished) and len(finished) >= 36
+    assert used == sum(ep.length for ep in finished) and len(finished) >= 36
     assert len(agent.obs) <= 2 * 11 + 2  # the buffer holds no more than the open episodes
