@@ -177,5 +177,6 @@ FAMILY = register_family(Family(
     records_episodes=True,
     # PPO: 4 envs per worker, so two workers' 128-step rollouts make CleanRL's Atari batch of
     # 1,024 steps. The emulator, not the network, bounds a worker (about 115 env steps/s),
-    # and 16 envs made an update every 22 s: 53 updates in 20 minutes, too few to move.
+    # and 16 envs made an update every 22 s (53 in 20 minutes); with 4, 497 updates in 60
+    # minutes, but PPO still did not learn 1-1 in them (README, Super Mario Bros.).
     presets={"ppo": {"envs_per_worker": 4}}))
