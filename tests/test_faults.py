@@ -53,6 +53,9 @@ def test_learner_killed_then_resumed_is_rejoined_by_the_same_workers(tmp_path):
         learner.wait(10)
         killed_at = time.monotonic()
         last = checkpoint_entries(run_dir)[-1]
+        # a kill between a checkpoint's (atomic) write and its index update leaves a complete
+        # file newer than the index's newest: the resume indexes it and starts from it
+        newest = max((run_dir / "checkpoints").glob("ckpt-*.pt"))
         resumed = subprocess.Popen([*PY, "learner", "--resume", str(run_dir)],
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                    cwd=ROOT)
@@ -67,8 +70,11 @@ def test_learner_killed_then_resumed_is_rejoined_by_the_same_workers(tmp_path):
     assert w_out.count("lost the connection to the learner") >= 2, w_out
     assert w_out.count("rejoined run") == 2 and w_out.count("learner says stop (target)") == 2
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["solved"] and summary["resumed_from"].endswith(last["file"])
-    assert summary["updates"] > last["updates"]  # counters continued from the checkpoint
+    assert summary["solved"] and summary["resumed_from"].endswith(newest.name)
+    if newest.name != last["file"]:
+        assert f"indexed {newest.name}, a complete checkpoint whose index update" in out, out
+    # counters continued from the checkpoint
+    assert summary["updates"] > int(newest.stem.split("-")[1]) >= last["updates"]
     # the rows written between the checkpoint and the kill were dropped on resume: env steps
     # never go backwards in metrics.csv or episodes.csv
     for name in ("metrics.csv", "episodes.csv"):
