@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from a3c.checkpoint import CKPT_NAME, checkpoint_files
 from tests.conftest import ROOT, free_port, wait_for
 
 pytestmark = pytest.mark.slow
@@ -55,7 +56,7 @@ def test_learner_killed_then_resumed_is_rejoined_by_the_same_workers(tmp_path):
         last = checkpoint_entries(run_dir)[-1]
         # a kill between a checkpoint's (atomic) write and its index update leaves a complete
         # file newer than the index's newest: the resume indexes it and starts from it
-        newest = max((run_dir / "checkpoints").glob("ckpt-*.pt"))
+        newest = checkpoint_files(run_dir / "checkpoints")[-1]
         resumed = subprocess.Popen([*PY, "learner", "--resume", str(run_dir)],
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                    cwd=ROOT)
@@ -74,7 +75,8 @@ def test_learner_killed_then_resumed_is_rejoined_by_the_same_workers(tmp_path):
     if newest.name != last["file"]:
         assert f"indexed {newest.name}, a complete checkpoint whose index update" in out, out
     # counters continued from the checkpoint
-    assert summary["updates"] > int(newest.stem.split("-")[1]) >= last["updates"]
+    newest_updates = int(CKPT_NAME.fullmatch(newest.name).group(1))
+    assert summary["updates"] > newest_updates >= last["updates"]
     # the rows written between the checkpoint and the kill were dropped on resume: env steps
     # never go backwards in metrics.csv or episodes.csv
     for name in ("metrics.csv", "episodes.csv"):
