@@ -115,8 +115,13 @@ class MarioEnv(gym.Env):
 
     def __init__(self, rom_mode: str = "vanilla", target: tuple[int, int] | None = None,
                  lost_levels: bool = False, actions: str = "SIMPLE_MOVEMENT",
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, copy_frames: bool = True):
+        """``copy_frames`` False: ``step`` returns the emulator's own screen buffer (read-only),
+        which the next step overwrites, for a wrapper that consumes each frame at once (the
+        pixel pipeline's frame skip copies the two it keeps; copying all four of them took
+        about 15% of a Mario step)."""
         smb = smb_class()
+        self.copy_frames = copy_frames
         from nes_py.wrappers import JoypadSpace
 
         self.nes = smb(rom_mode=rom_mode, lost_levels=lost_levels, target=target)
@@ -136,7 +141,12 @@ class MarioEnv(gym.Env):
         obs, reward, done, info = self.nes.step(self.bytes[int(action)])
         info = dict(info)
         info["is_success"] = bool(info.get("flag_get", False))  # episodes record it at the end
-        return obs.copy(), float(reward), bool(done), False, info
+        if self.copy_frames:
+            obs = obs.copy()
+        else:
+            obs = obs.view()
+            obs.flags.writeable = False
+        return obs, float(reward), bool(done), False, info
 
     def render(self) -> np.ndarray:
         return self.nes.screen.copy()
@@ -160,7 +170,9 @@ def make(spec: str, *, training: bool = True, actions: str = "SIMPLE_MOVEMENT",
          reward_scale: float = 1 / 15, max_episode_steps: int = 10_000, crop: Any = "auto",
          render_mode: str | None = None) -> gym.Env:
     """``mario:SuperMarioBros[-W-S]-vN`` with the pixel preprocessing."""
-    env: gym.Env = MarioEnv(actions=actions, render_mode=render_mode,
+    # the pipeline below consumes each raw frame before the next step (its frame skip copies
+    # the two it keeps, else the gray resize makes a new array), so the frames are not copied
+    env: gym.Env = MarioEnv(actions=actions, render_mode=render_mode, copy_frames=False,
                             **parse(spec.partition(":")[2]))
     rows = crop_band(crop, (HUD_ROWS, SCREEN_ROWS), SCREEN_ROWS)
     if rows is not None:

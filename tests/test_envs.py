@@ -535,6 +535,41 @@ def test_mario_frames_are_cropped_below_the_hud():
         make_env("mario:SuperMarioBros-1-1-v0", crop=[0, 300])
 
 
+def test_mario_frames_are_not_copied_yet_every_observation_stays_as_returned(monkeypatch):
+    """The pipeline takes the emulator's screen buffer without a copy (read-only; the next
+    step overwrites it): 60 observations, frame skip 4 with its max, equal those of an env
+    that copies every frame, and each one kept stays as it was when returned."""
+    need("gym_super_mario_bros")
+    from envs import mario
+
+    def play(copies: bool) -> list:
+        env = make_env("mario:SuperMarioBros-1-1-v0", actions="RIGHT_ONLY")
+        obs, _ = env.reset(seed=0)
+        kept, at_return = [obs], [obs.copy()]
+        for i in range(60):
+            obs, _, terminated, truncated, _ = env.step(1 + i % 4)
+            kept.append(obs)
+            at_return.append(obs.copy())
+            assert not (terminated or truncated)
+        raw = env.unwrapped
+        frame = raw.step(0)[0]
+        assert frame.flags.writeable is copies and raw.copy_frames is copies
+        env.close()
+        assert all(np.array_equal(k, r) for k, r in zip(kept, at_return, strict=True))
+        return kept
+
+    fast = play(False)
+
+    class Copying(mario.MarioEnv):
+        def __init__(self, **kwargs):
+            super().__init__(**{**kwargs, "copy_frames": True})
+
+    monkeypatch.setattr(mario, "MarioEnv", Copying)
+    copied = play(True)
+    assert all(np.array_equal(a, b) for a, b in zip(fast, copied, strict=True))
+    assert len({a.tobytes() for a in fast}) > 30  # the screen moved
+
+
 def test_the_catch_test_env_and_its_pong_frame():
     """tests/catch_env.py, the pixel tests' small game: a valid env; with ``pong_frame`` it
     has Pong's static white bars and a score that counts the points."""
