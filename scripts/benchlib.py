@@ -165,6 +165,10 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
         policy = load_policy(run_dir)
         played = play_episodes(a.env, a.eval_episodes, a.seed + 10_000, policy)
         print(f"the final policy again, {len(played)} episodes: {info_line(played, info_keys)}")
+        played = play_episodes(a.env, a.eval_episodes, a.seed + 20_000, policy,
+                               deterministic=True)
+        print(f"the final policy's most likely actions, {len(played)} episodes: "
+              f"{info_line(played, info_keys)}")
     if a.random_episodes:
         rand = play_episodes(a.env, a.random_episodes, a.seed)
         returns = [ret for ret, _ in rand]
@@ -185,12 +189,13 @@ def info_line(played: list[tuple[float, dict]], keys: tuple[str, ...]) -> str:
     return "; ".join(parts)
 
 
-def play_episodes(spec: str, episodes: int, seed: int, policy: Any = None
-                  ) -> list[tuple[float, dict]]:
+def play_episodes(spec: str, episodes: int, seed: int, policy: Any = None,
+                  deterministic: bool = False) -> list[tuple[float, dict]]:
     """(return, last info) of ``episodes`` episodes in ``spec``'s evaluation env (no
     training-only wrappers: real game scores) by ``policy`` (an ``a3c.api.Policy``, its
-    actions sampled as the final evaluation's) or, without one, uniformly random actions:
-    the baseline a trained agent is compared with."""
+    actions sampled as the final evaluation's, or its most likely ones if ``deterministic``)
+    or, without one, uniformly random actions: the baseline a trained agent is compared
+    with."""
     sys.path.insert(0, str(ROOT))
     from envs import make_env
 
@@ -206,7 +211,7 @@ def play_episodes(spec: str, episodes: int, seed: int, policy: Any = None
                 if policy is None:
                     action = env.action_space.sample()
                 else:
-                    action, state = policy.act(obs, state)
+                    action, state = policy.act(obs, state, deterministic=deterministic)
                 obs, reward, terminated, truncated, info = env.step(action)
                 total += float(reward)
                 done = terminated or truncated
