@@ -93,8 +93,9 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
     layers: list[tuple[str, Mapping[str, Any]]] = []
     if given.get("resume"):
         folder = str(given["resume"])
-        layers.append((f"run {folder}", {**read_run_config(folder), "run_dir": folder,
-                                         "resume": folder}))
+        run = read_run_config(folder)
+        _check_resumed_defaults(folder, run, given)
+        layers.append((f"run {folder}", {**run, "run_dir": folder, "resume": folder}))
     else:
         env = str(given.get("env", TrainConfig.env))
         algo = algorithm(str(given.get("algo", TrainConfig.algo))).name
@@ -123,6 +124,21 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
                    for cls in (TrainConfig, LearnerOptions, LaunchOptions)
                    for name in settings_of(cls)}
     return out
+
+
+def _check_resumed_defaults(folder: str, run: Mapping[str, Any],
+                            given: Mapping[str, Any]) -> None:
+    """A resumed run keeps its settings: its config.yaml is the bottom layer, so another
+    ``--defaults`` would change nothing but the name it records. Refused, not ignored."""
+    if "defaults" not in given:
+        return
+    wanted = coerce(SETTINGS["defaults"], given["defaults"])
+    check_value(SETTINGS["defaults"], wanted)
+    had = run.get("defaults", TrainConfig.defaults)
+    if wanted != had:
+        raise UserError(f"--defaults {wanted}: the run in {folder} was started with --defaults "
+                        f"{had}, and a resumed run keeps its settings (its config.yaml); give "
+                        "the settings to change as their own flags, or start a new run")
 
 
 AUTO = "auto"
@@ -179,8 +195,9 @@ def describe(r: Resolved) -> str:
         names = [n for n, s in SETTINGS.items() if s.group == attr]
         rows.append((title, names))
     width = max(len(n) for n in SETTINGS) + 2
-    lines = [f"# {r.cfg.algo} on {r.cfg.env}: defaults < --defaults {r.cfg.defaults} < preset "
-             "< --config < flags"]
+    base = (f"the run's config.yaml ({r.learner.resume})" if r.learner.resume
+            else f"defaults < --defaults {r.cfg.defaults} < preset")
+    lines = [f"# {r.cfg.algo} on {r.cfg.env}: {base} < --config < flags"]
     for title, names in rows:
         lines.append(f"{title}:")
         for n in names:

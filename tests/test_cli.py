@@ -86,6 +86,27 @@ def test_precedence_defaults_preset_file_flags_with_their_sources(tmp_path):
         parse("--defaults", "tuned")
 
 
+def test_a_resumed_run_refuses_other_defaults_and_says_where_its_settings_come_from(tmp_path):
+    """Resuming, the run's config.yaml is the bottom layer: --defaults a3c-paper would change
+    nothing but the name recorded, so it is refused (the same name is accepted), and the
+    config's header names the run's file, not defaults and a preset."""
+    run = tmp_path / "run"
+    run.mkdir()
+    r = resolved(parse("--lr", "0.05"))
+    (run / "config.yaml").write_text(r.yaml())
+    with pytest.raises(UserError, match=r"--defaults a3c-paper: the run in .* was started "
+                                        r"with --defaults measured"):
+        resolved(parse("--resume", str(run), "--defaults", "a3c-paper"))
+    back = resolved(parse("--resume", str(run), "--defaults", "measured"))
+    assert back.cfg.optim.lr == 0.05 and back.sources["lr"] == f"run {run}"
+    proc = cli("config", "--resume", str(run), "--defaults", "a3c-paper")
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert "was started with --defaults measured" in proc.stderr
+    proc = cli("config", "--resume", str(run), check=True)
+    assert proc.stdout.splitlines()[0].endswith(f"the run's config.yaml ({run}) < --config "
+                                                "< flags")
+
+
 def test_resolved_yaml_round_trips_through_config_and_stdin(tmp_path):
     cfg = config(lr=0.123, hidden=[3, 4], lstm=True, env_kwargs={"a": [1, 2]},
                  target_return=-12.5, lr_anneal=False, time_limit=2.0, algo="ppo", epochs=7)
