@@ -183,7 +183,6 @@ def launch_ray(resolved: Resolved) -> int:
         raise UserError("--backend ray needs Ray: pip install 'a3c-zmq[ray]'") from None
     from a3c import keys as curve
     from a3c.launcher import summary_text
-    from a3c.status import plain_line
     from envs import check_spec
 
     cfg, lopts, opts = resolved.cfg, resolved.learner, resolved.launch
@@ -222,25 +221,13 @@ def launch_ray(resolved: Resolved) -> int:
 
         learner = ray.remote(num_cpus=1, max_restarts=0)(LearnerActor).options(
             scheduling_strategy=at(0)).remote(config, str(run_dir), learner_keys)
-        where = ray.get(learner.start.remote())
-        print(f"launch: ray: learner on {where['host']} ({where['ip']}), "
-              f"node {where['node_id'][:8]}, at {where['address']}; log {where['log']}",
-              flush=True)
-        actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(WorkerActor)
-        pool = [actor.options(scheduling_strategy=at(i + 1)).remote(i, worker_keys[i])
-                for i in range(workers)]
-        nodes = ray.get([w.node.remote() for w in pool])
-        print("launch: ray: workers on " + ", ".join(
-            f"{i}: {n['host']} ({n['ip']}, node {n['node_id'][:8]})"
-            for i, n in enumerate(nodes)), flush=True)
-        used = {where["node_id"], *(n["node_id"] for n in nodes)}
-        print(f"launch: ray: {len(used)} node(s) in use", flush=True)
-        runs = [w.run.remote(where["address"], f"ray-worker-{i}") for i, w in enumerate(pool)]
-        result = _follow(ray, learner, plain_line)
-        ray.wait(runs, num_returns=len(runs), timeout=30)
-        for w in pool:
-            ray.kill(w)
-        ray.kill(learner)
+        try:
+            result = _run_actors(ray, learner, worker_keys, at)
+        except ray.exceptions.RayActorError as e:  # its process or its node died
+            print(f"launch: ray: the learner's actor died ({_first_line(e)}); the run's "
+                  f"checkpoints are in {run_dir}, and the same command with --resume {run_dir} "
+                  "continues it", file=sys.stderr, flush=True)
+            return 1
     finally:
         placement_group.remove_placement_group(pg)
         ray.shutdown()
@@ -251,6 +238,43 @@ def launch_ray(resolved: Resolved) -> int:
         return int(result["code"]) or 1
     print(summary_text(summary), flush=True)
     return int(result["code"])
+
+
+def _first_line(err: BaseException) -> str:
+    """The first line of Ray's message of an error (the rest is its traceback and context)."""
+    lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+    return lines[0] if lines else type(err).__name__
+
+
+def _run_actors(ray: Any, learner: Any, worker_keys: list[dict[str, bytes]],
+                at: Any) -> dict[str, Any]:
+    """Start the learner's process, then one worker actor per key set; follow the run to its
+    end. Every actor is killed on the way out, whatever the way."""
+    from a3c.status import plain_line
+
+    pool: list[Any] = []
+    try:
+        where = ray.get(learner.start.remote())
+        print(f"launch: ray: learner on {where['host']} ({where['ip']}), "
+              f"node {where['node_id'][:8]}, at {where['address']}; log {where['log']}",
+              flush=True)
+        actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(WorkerActor)
+        pool += [actor.options(scheduling_strategy=at(i + 1)).remote(i, keys)
+                 for i, keys in enumerate(worker_keys)]
+        nodes = ray.get([w.node.remote() for w in pool])
+        print("launch: ray: workers on " + ", ".join(
+            f"{i}: {n['host']} ({n['ip']}, node {n['node_id'][:8]})"
+            for i, n in enumerate(nodes)), flush=True)
+        used = {where["node_id"], *(n["node_id"] for n in nodes)}
+        print(f"launch: ray: {len(used)} node(s) in use", flush=True)
+        runs = [w.run.remote(where["address"], f"ray-worker-{i}") for i, w in enumerate(pool)]
+        result = _follow(ray, learner, plain_line)
+        ray.wait(runs, num_returns=len(runs), timeout=30)
+        return result
+    finally:
+        for w in pool:
+            ray.kill(w)
+        ray.kill(learner)
 
 
 def _follow(ray: Any, learner: Any, plain_line: Any) -> dict[str, Any]:

@@ -1,7 +1,8 @@
 """``launch --backend ray`` on a real local Ray cluster of two nodes (``ray start --head`` and a
 second ``ray start --address``, each with its own raylet): the learner and the workers are Ray
 actors placed across both nodes, the training traffic is ZeroMQ with CURVE, and the run solves
-CartPole. A worker actor killed mid-run is restarted by Ray and rejoins."""
+CartPole. A worker actor killed mid-run is restarted by Ray and rejoins; a killed learner actor
+is one line, and the run resumes."""
 
 from __future__ import annotations
 
@@ -13,11 +14,13 @@ import subprocess
 import sys
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from tests.conftest import ROOT, free_port
+from tests.conftest import ROOT, free_port, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -70,6 +73,24 @@ def ray_launch(address: str, run_dir: Path, *args: str) -> list[str]:
             address, "--workers", "2", "--env", "CartPole-v1", "--run-dir", str(run_dir), *args]
 
 
+def kill_actor(proc: subprocess.Popen, actor: str, count: int, ready: Callable[[], Any],
+               what: str, timeout: float) -> tuple[str, str]:
+    """Once ``ready()`` (within 180 s, the launch still running), SIGKILL the process of the
+    first of the ``count`` actors of class ``actor`` (the Ray worker running it, not its
+    child); the launch's output once it ends within ``timeout`` s."""
+    try:
+        wait_for(lambda: ready() or proc.poll() is not None, 180, what)
+        assert proc.poll() is None, proc.communicate()
+        found = subprocess.run(["pgrep", "-f", f"ray::{actor}"], capture_output=True,
+                               text=True).stdout.split()
+        assert len(found) == count, found
+        os.kill(int(found[0]), 9)
+        return proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 def test_launch_on_a_two_node_ray_cluster_solves_cartpole(ray_cluster, tmp_path):
     address, env = ray_cluster
     run_dir = tmp_path / "run"
@@ -105,23 +126,11 @@ def test_a_killed_worker_actor_is_restarted_by_ray_and_rejoins(ray_cluster, tmp_
         ray_launch(address, run_dir, "--target-return", "none", "--seed", "2",
                    "--total-steps", "1500000"),
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
-    try:
-        log = run_dir / "logs" / "learner.log"
-        deadline = time.monotonic() + 180
-        # both joined, so the process killed below is a worker that was training
-        while not all(f"ray-worker-{i} joined" in (log.read_text() if log.exists() else "")
-                      for i in (0, 1)):
-            assert time.monotonic() < deadline and proc.poll() is None, "the workers did not join"
-            time.sleep(0.5)
-        # the worker actor's process (a Ray worker running WorkerActor), not its child
-        found = subprocess.run(["pgrep", "-f", "ray::WorkerActor"], capture_output=True,
-                               text=True).stdout.split()
-        assert len(found) == 2, found
-        os.kill(int(found[0]), 9)
-        out, _ = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    log = run_dir / "logs" / "learner.log"
+    # both joined, so the process killed is a worker that was training
+    out, _ = kill_actor(proc, "WorkerActor", 2, lambda: all(
+        f"ray-worker-{i} joined" in (log.read_text() if log.exists() else "") for i in (0, 1)),
+        "both workers to join", timeout=300)
     assert proc.returncode == 0, out
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["stop_reason"] == "total_steps" and summary["env_steps"] >= 1_500_000
@@ -129,3 +138,28 @@ def test_a_killed_worker_actor_is_restarted_by_ray_and_rejoins(ray_cluster, tmp_
     # one of the two names joined a second time: the restarted actor's new process
     joins = re.findall(r"worker (ray-worker-\d) (?:joined|rejoined)", text)
     assert len(joins) >= 3 and len(set(joins)) == 2, text
+
+
+def test_a_killed_learner_actor_is_one_line_and_the_run_resumes(ray_cluster, tmp_path):
+    """The learner's actor killed mid-run (its process, as a lost node would): launch ends
+    with one line naming it and exit 1, no traceback; the learner it ran had checkpointed,
+    and the same command with --resume continues the run to its step budget."""
+    address, env = ray_cluster
+    run_dir = tmp_path / "run"
+    args = ("--target-return", "none", "--seed", "3", "--total-steps", "400000",
+            "--checkpoint-every", "1")
+    proc = subprocess.Popen(ray_launch(address, run_dir, *args), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    ckpts = run_dir / "checkpoints"
+    out, err = kill_actor(proc, "LearnerActor", 1,
+                          lambda: ckpts.is_dir() and any(ckpts.glob("ckpt-*.pt")),
+                          "the first checkpoint", timeout=120)
+    assert proc.returncode == 1, out + err
+    assert "Traceback" not in err and "the learner's actor died" in err, err
+    assert f"--resume {run_dir}" in err
+    again = subprocess.run(ray_launch(address, run_dir, *args, "--resume", str(run_dir)),
+                           env=env, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert again.returncode == 0, again.stdout + again.stderr
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "total_steps" and summary["env_steps"] >= 400_000
+    assert "resumed from" in (run_dir / "logs" / "learner.log").read_text()
