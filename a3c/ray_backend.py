@@ -223,6 +223,7 @@ def launch_ray(resolved: Resolved) -> int:
             scheduling_strategy=at(0)).remote(config, str(run_dir), learner_keys)
         try:
             result = _run_actors(ray, learner, worker_keys, at)
+        # only the learner's calls raise this: worker actors restart and retry their calls
         except ray.exceptions.RayActorError as e:  # its process or its node died
             print(f"launch: ray: the learner's actor died ({_first_line(e)}); the run's "
                   f"checkpoints are in {run_dir}, and the same command with --resume {run_dir} "

@@ -99,9 +99,7 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
     else:
         env = str(given.get("env", TrainConfig.env))
         algo = algorithm(str(given.get("algo", TrainConfig.algo))).name
-        which = coerce(SETTINGS["defaults"], given.get("defaults", TrainConfig.defaults))
-        check_value(SETTINGS["defaults"], which)
-        layers.append(defaults_for(algo, which)[::-1])
+        layers.append(defaults_for(algo, _defaults_named(given))[::-1])
         if preset:
             layers.append(preset_for(env, algo)[::-1])
     _check_file_values(file, file_label)
@@ -126,14 +124,20 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
     return out
 
 
+def _defaults_named(given: Mapping[str, Any]) -> str:
+    """The --defaults profile that flags and file name (checked), else the default one."""
+    which = coerce(SETTINGS["defaults"], given.get("defaults", TrainConfig.defaults))
+    check_value(SETTINGS["defaults"], which)
+    return str(which)
+
+
 def _check_resumed_defaults(folder: str, run: Mapping[str, Any],
                             given: Mapping[str, Any]) -> None:
     """A resumed run keeps its settings: its config.yaml is the bottom layer, so another
     ``--defaults`` would change nothing but the name it records. Refused, not ignored."""
     if "defaults" not in given:
         return
-    wanted = coerce(SETTINGS["defaults"], given["defaults"])
-    check_value(SETTINGS["defaults"], wanted)
+    wanted = _defaults_named(given)
     had = run.get("defaults", TrainConfig.defaults)
     if wanted != had:
         raise UserError(f"--defaults {wanted}: the run in {folder} was started with --defaults "
