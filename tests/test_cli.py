@@ -85,6 +85,24 @@ def test_precedence_defaults_preset_file_flags_with_their_sources(tmp_path):
     with pytest.raises(SystemExit):  # argparse: --defaults must be one of its choices
         parse("--defaults", "tuned")
 
+def test_env_kwargs_merge_key_by_key_across_the_layers(tmp_path):
+    """A flag's env kwargs add to a preset's rather than replace them (DQN's stacked frames
+    survive a crop), a later layer's key wins, and the source names every layer it took."""
+    pong = ("--env", "PongNoFrameskip-v4", "--algo", "dqn")
+    r = resolved(parse(*pong))
+    assert r.cfg.env_kwargs == {"frame_stack": 4}
+    assert r.sources["env_kwargs"] == "preset atari/dqn"
+    cfg_file = tmp_path / "c.yaml"
+    cfg_file.write_text("env_kwargs: {noop_max: 5}\n")
+    r = resolved(parse(*pong, "--config", str(cfg_file),
+                       "--env-kwargs", '{"crop": null, "frame_stack": 2}'))
+    assert r.cfg.env_kwargs == {"frame_stack": 2, "noop_max": 5, "crop": None}
+    assert r.sources["env_kwargs"] == f"preset atari/dqn < --config {cfg_file} < flag"
+    assert r.sources["lr"] == "preset atari/dqn"  # the layer's other settings keep its name
+    r = resolved(parse(*pong, "--no-preset", "--env-kwargs", '{"crop": null}'))
+    assert r.cfg.env_kwargs == {"crop": None} and r.sources["env_kwargs"] == "flag"
+
+
 
 def test_a_resumed_run_refuses_other_defaults_and_says_where_its_settings_come_from(tmp_path):
     """Resuming, the run's config.yaml is the bottom layer: --defaults a3c-paper would change
