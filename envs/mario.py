@@ -12,7 +12,8 @@ Three incompatibilities are fixed here, and only here:
    truncates.
 
 Spec: ``mario:SuperMarioBros[-W-S]-vN`` (v0 original graphics ... v3 rectangles), with an
-``actions`` kwarg: ``SIMPLE_MOVEMENT`` (default), ``RIGHT_ONLY`` or ``COMPLEX_MOVEMENT``.
+``actions`` kwarg: ``SIMPLE_MOVEMENT`` (the env's default), ``RIGHT_ONLY`` (the actor-critic
+presets') or ``COMPLEX_MOVEMENT``.
 Preprocessing: frame skip 4 with a max over the last two frames, the HUD cropped off, 84x84
 grayscale, rewards scaled by 1/15 for training (the env's reward is in [-15, 15] per frame).
 ``info["is_success"]`` is ``flag_get``: episodes.csv and the evaluations report the share of
@@ -182,13 +183,19 @@ def make(spec: str, *, training: bool = True, actions: str = "SIMPLE_MOVEMENT",
                           frame_stack=frame_stack, max_episode_steps=max_episode_steps)
 
 
+_ACTOR_CRITIC = {"gamma": 0.9, "env_kwargs": {"actions": "RIGHT_ONLY"}}
 FAMILY = register_family(Family(
     "mario", "Super Mario Bros. (gym-super-mario-bros on nes-py)",
     ("mario:SuperMarioBros-1-1-v0", "mario:SuperMarioBros-v0"), prefixed("mario"), make,
     extra="mario", modules=("gym_super_mario_bros", "nes_py"), pixel=True,
     records_episodes=True,
+    # The actor-critics: RIGHT_ONLY's 5 actions (no walking left) and gamma 0.9, as
+    # uvipen's A3C and PPO for Mario discount; the reward is dense (x progress each step),
+    # so a short horizon still sees a pit coming. On 1-1, A2C seed 1 over 60 minutes: the
+    # flag in 85% of 20 evaluation episodes, against 20-40% with SIMPLE_MOVEMENT and 0.99
+    # (the two changes measured together, README, Super Mario Bros.).
     # PPO: 4 envs per worker, so two workers' 128-step rollouts make CleanRL's Atari batch of
     # 1,024 steps. The emulator, not the network, bounds a worker (about 115 env steps/s),
-    # and 16 envs made an update every 22 s (53 in 20 minutes); with 4, 497 updates in 60
-    # minutes, but PPO still did not learn 1-1 in them (README, Super Mario Bros.).
-    presets={"ppo": {"envs_per_worker": 4}}))
+    # and 16 envs made an update every 22 s (53 in 20 minutes).
+    presets={algo: {**_ACTOR_CRITIC, **({"envs_per_worker": 4} if algo == "ppo" else {})}
+             for algo in ("a3c", "a2c", "impala", "ppo")}))

@@ -170,7 +170,13 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
         print(f"the final policy's most likely actions, {len(played)} episodes: "
               f"{info_line(played, info_keys)}")
     if a.random_episodes:
-        rand = play_episodes(a.env, a.random_episodes, a.seed)
+        sys.path.insert(0, str(ROOT))
+        from a3c.resolve import read_run_config
+
+        # the run's env kwargs (a preset's action set: random play over RIGHT_ONLY's 5
+        # actions goes further than over SIMPLE_MOVEMENT's 7)
+        kwargs = read_run_config(str(run_dir)).get("env_kwargs") or {}
+        rand = play_episodes(a.env, a.random_episodes, a.seed, env_kwargs=kwargs)
         returns = [ret for ret, _ in rand]
         print(f"uniformly random actions: {statistics.mean(returns):.2f} +/- "
               f"{statistics.pstdev(returns):.2f} over {len(rand)} episodes (the evaluation env)"
@@ -190,16 +196,18 @@ def info_line(played: list[tuple[float, dict]], keys: tuple[str, ...]) -> str:
 
 
 def play_episodes(spec: str, episodes: int, seed: int, policy: Any = None,
-                  deterministic: bool = False) -> list[tuple[float, dict]]:
+                  deterministic: bool = False, env_kwargs: dict | None = None
+                  ) -> list[tuple[float, dict]]:
     """(return, last info) of ``episodes`` episodes in ``spec``'s evaluation env (no
     training-only wrappers: real game scores) by ``policy`` (an ``a3c.api.Policy``, its
     actions sampled as the final evaluation's, or its most likely ones if ``deterministic``)
-    or, without one, uniformly random actions: the baseline a trained agent is compared
-    with."""
+    or, without one, uniformly random actions in the env made with ``env_kwargs``: the
+    baseline a trained agent is compared with."""
     sys.path.insert(0, str(ROOT))
     from envs import make_env
 
-    env = policy.make_env() if policy is not None else make_env(spec, training=False)
+    env = (policy.make_env() if policy is not None
+           else make_env(spec, training=False, **(env_kwargs or {})))
     env.action_space.seed(seed)
     out = []
     try:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from a3c import load_policy
 from tests.conftest import cli, free_port
 
 pytestmark = pytest.mark.slow
@@ -124,6 +125,14 @@ def test_a2c_on_mario(tmp_path):
             "--envs-per-worker", "2", "--total-steps", "600", "--target-return", "none",
             "--eval-episodes", "1")
     assert s["env_steps"] >= 600 and s["eval_episodes"] == 1
+    # the family preset: RIGHT_ONLY's 5 actions, gamma 0.9; the saved policy plays that env
+    cfg = (tmp_path / "run" / "config.yaml").read_text()
+    assert "actions: RIGHT_ONLY" in cfg and "gamma: 0.9" in cfg
+    policy = load_policy(tmp_path / "run")
+    env = policy.make_env()
+    obs, _ = env.reset(seed=0)
+    assert env.action_space.n == 5 and 0 <= int(policy.act(obs)[0]) < 5
+    env.close()
 
 
 def test_a3c_trains_on_envpool_and_evaluates_on_ale(tmp_path):

@@ -100,6 +100,13 @@ def test_pixel_families_get_the_pixel_presets_under_their_own():
     mario = preset_for("mario:SuperMarioBros-1-1-v0", "ppo")
     assert mario[0]["envs_per_worker"] == 4 and mario[0]["t_max"] == 128, mario
     assert mario[1] == "preset mario/ppo"
+    # its actor-critics move right only and discount by 0.9; DQN keeps its stacked frames
+    for algo in ("a3c", "a2c", "impala", "ppo"):
+        values = preset_for("mario:SuperMarioBros-1-1-v0", algo)[0]
+        assert values["gamma"] == 0.9 and values["env_kwargs"] == {"actions": "RIGHT_ONLY"}
+    assert preset_for("mario:SuperMarioBros-1-1-v0", "a2c")[0]["envs_per_worker"] == 16
+    dqn = preset_for("mario:SuperMarioBros-1-1-v0", "dqn")[0]
+    assert dqn["env_kwargs"] == {"frame_stack": 4} and "gamma" not in dqn
 
 
 def test_measured_defaults_are_settings_their_algorithm_reads_and_the_paper_keeps_each():
