@@ -173,8 +173,8 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
         sys.path.insert(0, str(ROOT))
         from a3c.resolve import read_run_config
 
-        # the run's env kwargs (a preset's action set: random play over RIGHT_ONLY's 5
-        # actions goes further than over SIMPLE_MOVEMENT's 7)
+        # in the run's env kwargs: random play over the actions the agent had (a preset's
+        # RIGHT_ONLY on Mario), not the env's default set
         kwargs = read_run_config(str(run_dir)).get("env_kwargs") or {}
         rand = play_episodes(a.env, a.random_episodes, a.seed, env_kwargs=kwargs)
         returns = [ret for ret, _ in rand]

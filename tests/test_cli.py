@@ -85,6 +85,7 @@ def test_precedence_defaults_preset_file_flags_with_their_sources(tmp_path):
     with pytest.raises(SystemExit):  # argparse: --defaults must be one of its choices
         parse("--defaults", "tuned")
 
+
 def test_env_kwargs_merge_key_by_key_across_the_layers(tmp_path):
     """A flag's env kwargs add to a preset's rather than replace them (DQN's stacked frames
     survive a crop), a later layer's key wins, and the source names every layer it took."""
@@ -101,7 +102,6 @@ def test_env_kwargs_merge_key_by_key_across_the_layers(tmp_path):
     assert r.sources["lr"] == "preset atari/dqn"  # the layer's other settings keep its name
     r = resolved(parse(*pong, "--no-preset", "--env-kwargs", '{"crop": null}'))
     assert r.cfg.env_kwargs == {"crop": None} and r.sources["env_kwargs"] == "flag"
-
 
 
 def test_a_resumed_run_refuses_other_defaults_and_says_where_its_settings_come_from(tmp_path):
