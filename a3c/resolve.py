@@ -3,10 +3,10 @@
 defaults (the dataclasses', then the algorithm's measured ones or a named profile, by
 ``--defaults``) < preset for (--env, --algo) (or, resuming, the run's own config.yaml) < the
 ``--config`` file < flags. ``a3c config`` prints the result; ``launch`` and ``a3c learner``
-run it. ``env_kwargs`` merges key by key across the layers (a flag's ``{"crop": null}``
-keeps a preset's ``frame_stack``). Settings of groups the algorithm does not read are refused
-when a user gives them (a flag or a file), so ``--epochs`` on an A3C run is an error, not
-silently ignored.
+run it. A dict setting (``env_kwargs``) merges key by key across the layers (a flag's
+``{"crop": null}`` keeps a preset's ``frame_stack``). Settings of groups the algorithm does
+not read are refused when a user gives them (a flag or a file), so ``--epochs`` on an A3C
+run is an error, not silently ignored.
 """
 
 from __future__ import annotations
@@ -111,8 +111,9 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
     for label, layer in layers:
         for name, raw in layer.items():
             source = label
-            if name == "env_kwargs" and values.get(name):  # merged key by key
-                raw = {**coerce(SETTINGS[name], values[name]), **coerce(SETTINGS[name], raw)}
+            setting = SETTINGS.get(name)  # launch and learner options are not settings
+            if setting and isinstance(setting.default, dict) and values.get(name):  # key by key
+                raw = {**coerce(setting, values[name]), **coerce(setting, raw)}
                 source = f"{sources[name]} < {label}"
             values[name], sources[name] = raw, source
     cfg = train_config({k: v for k, v in values.items() if k in SETTINGS})

@@ -197,5 +197,5 @@ FAMILY = register_family(Family(
     # PPO: 4 envs per worker, so two workers' 128-step rollouts make CleanRL's Atari batch of
     # 1,024 steps. The emulator, not the network, bounds a worker (about 115 env steps/s),
     # and 16 envs made an update every 22 s (53 in 20 minutes).
-    presets={algo: {**_ACTOR_CRITIC, **({"envs_per_worker": 4} if algo == "ppo" else {})}
-             for algo in ("a3c", "a2c", "impala", "ppo")}))
+    presets={"a3c": _ACTOR_CRITIC, "a2c": _ACTOR_CRITIC, "impala": _ACTOR_CRITIC,
+             "ppo": {**_ACTOR_CRITIC, "envs_per_worker": 4}}))

@@ -158,8 +158,8 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
         print(f"final evaluation: {s['eval_return_mean']:.2f} +/- {s['eval_return_std']:.2f} "
               f"over {s['eval_episodes']} episodes"
               + ("" if rate is None else f", success (info['is_success']) in {rate:.0%}"))
+    sys.path.insert(0, str(ROOT))  # the project's modules, for the replays below
     if info_keys and a.eval_episodes:
-        sys.path.insert(0, str(ROOT))
         from a3c.api import load_policy
 
         policy = load_policy(run_dir)
@@ -170,7 +170,6 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
         print(f"the final policy's most likely actions, {len(played)} episodes: "
               f"{info_line(played, info_keys)}")
     if a.random_episodes:
-        sys.path.insert(0, str(ROOT))
         from a3c.resolve import read_run_config
 
         # in the run's env kwargs: random play over the actions the agent had (a preset's
