@@ -137,8 +137,14 @@ _PIXEL = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16,
 # standardization with eps outside had after 100. t_max 5 over 16 envs: baselines' A2C
 # batch of 80, four times the updates of 20-step rollouts.
 _PIXEL_AC = {**_PIXEL, "rms_eps_inside": False, "pixel_norm": "frame", "t_max": 5}
-_PIXEL_PPO = {**_PIXEL, "t_max": 128, "epochs": 4, "minibatches": 4, "lr": 2.5e-4,
-              "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5, "gae_lambda": 0.95}
+# PPO: CleanRL's Atari settings (Adam 2.5e-4, 128-step rollouts, 4 epochs of 4 minibatches,
+# clip 0.1) on the same CNN-LSTM, frames standardized as well: without it PPO scaled by 1/255
+# (the paper's setting beneath) and on Mario 1-1 never learned the level in 60 minutes (the
+# flag in 0.0-0.4% of each 10 minutes' episodes); with it, the flag in 55% of 20 evaluation
+# episodes after 60 minutes and in 63-73% of the training episodes of its last 20.
+_PIXEL_PPO = {**_PIXEL, "pixel_norm": "frame", "t_max": 128, "epochs": 4, "minibatches": 4,
+              "lr": 2.5e-4, "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5,
+              "gae_lambda": 0.95}
 _PIXEL_DQN = {"env_kwargs": {"frame_stack": 4}, "cnn": "nature", "envs_per_worker": 4,
               "t_max": 16, "lr": 1e-4, "lr_anneal": False, "optimizer": "adam",
               "batch_size": 32, "buffer_size": 100_000, "learning_starts": 10_000,

@@ -87,10 +87,13 @@ def test_a_new_family_is_one_record(toy_family):
 def test_pixel_families_get_the_pixel_presets_under_their_own():
     for name, f in FAMILIES.items():
         spec = f.examples[0]
-        values, label = preset_for(spec, "a3c")
         if f.pixel:
-            assert values["lstm"] is True and values["pixel_norm"] == "frame", name
-            assert label == f"preset {name}/a3c"
+            # every actor-critic standardizes each frame: the paper's 1/255 scaling beneath
+            # the presets never found the dot (tests/dot_env.py), and PPO's preset once lacked it
+            for algo in ("a3c", "a2c", "impala", "ppo"):
+                values, label = preset_for(spec, algo)
+                assert values["lstm"] is True and values["pixel_norm"] == "frame", (name, algo)
+                assert label == f"preset {name}/{algo}"
             assert frame_stack(spec, {"frame_stack": 4}) == 4
         else:
             assert frame_stack(spec, {"frame_stack": 4}) == 1
