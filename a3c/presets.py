@@ -141,7 +141,8 @@ _PIXEL_AC = {**_PIXEL, "rms_eps_inside": False, "pixel_norm": "frame", "t_max": 
 # clip 0.1) on the same CNN-LSTM, frames standardized as well: without it PPO scaled by 1/255
 # (the paper's setting beneath) and on Mario 1-1 never learned the level in 60 minutes (the
 # flag in 0.0-0.4% of each 10 minutes' episodes); with it, the flag in 55% of 20 evaluation
-# episodes after 60 minutes and in 63-73% of the training episodes of its last 20.
+# episodes after 60 minutes and in 63-73% of its last 20 minutes' training episodes. ViZDoom
+# Basic, 5 minutes: an evaluation of 67 against -95 with 1/255 (random play -108).
 _PIXEL_PPO = {**_PIXEL, "pixel_norm": "frame", "t_max": 128, "epochs": 4, "minibatches": 4,
               "lr": 2.5e-4, "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5,
               "gae_lambda": 0.95}
