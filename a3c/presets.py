@@ -128,24 +128,23 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
 # uses it on Atari (eps 1e-5: with the per-sample mean loss the paper's eps 0.1 inside the
 # square root shrinks the small CNN gradients to nothing).
 _RMS = {"lr": 7e-4, "rms_eps": 1e-5, "max_grad_norm": 0.5, "entropy_coef": 0.01}
-_PIXEL = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16,
+_PIXEL = {**_RMS, "lstm": True, "lstm_size": 256, "envs_per_worker": 16, "pixel_norm": "frame",
           "total_steps": 10_000_000, "target_window": 10}
-# For pixel actor-critics, also each frame standardized and eps outside the square root (as
+# Each frame standardized for every pixel actor-critic, and eps outside the square root (as
 # torch's RMSprop, which pytorch-a2c uses on Atari): on a 2x2 dot that decides the reward
 # (tests/dot_env.py), 1/255 scaling with eps inside never found the dot in 90 s of A3C, and
 # in a supervised check on Pong-like frames had not learned it after 400 steps where frame
 # standardization with eps outside had after 100. t_max 5 over 16 envs: baselines' A2C
 # batch of 80, four times the updates of 20-step rollouts.
-_PIXEL_AC = {**_PIXEL, "rms_eps_inside": False, "pixel_norm": "frame", "t_max": 5}
+_PIXEL_AC = {**_PIXEL, "rms_eps_inside": False, "t_max": 5}
 # PPO: CleanRL's Atari settings (Adam 2.5e-4, 128-step rollouts, 4 epochs of 4 minibatches,
-# clip 0.1) on the same CNN-LSTM, frames standardized as well: without it PPO scaled by 1/255
-# (the paper's setting beneath) and on Mario 1-1 never learned the level in 60 minutes (the
-# flag in 0.0-0.4% of each 10 minutes' episodes); with it, the flag in 55% of 20 evaluation
-# episodes after 60 minutes and in 63-73% of its last 20 minutes' training episodes. ViZDoom
-# Basic, 5 minutes: an evaluation of 67 against -95 with 1/255 (random play -108).
-_PIXEL_PPO = {**_PIXEL, "pixel_norm": "frame", "t_max": 128, "epochs": 4, "minibatches": 4,
-              "lr": 2.5e-4, "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5,
-              "gae_lambda": 0.95}
+# clip 0.1) on the same CNN-LSTM. Before frame standardization moved into _PIXEL, PPO's preset
+# lacked it and scaled by 1/255: on Mario 1-1 it never learned the level in 60 minutes (the
+# flag in 0.0-0.4% of each 10 minutes' episodes); standardized, the flag in 55% of 20
+# evaluation episodes after 60 minutes and in 63-73% of its last 20 minutes' training
+# episodes. ViZDoom Basic, 5 minutes: an evaluation of 67 against -95 (random play -108).
+_PIXEL_PPO = {**_PIXEL, "t_max": 128, "epochs": 4, "minibatches": 4, "lr": 2.5e-4,
+              "optimizer": "adam", "clip_coef": 0.1, "max_grad_norm": 0.5, "gae_lambda": 0.95}
 _PIXEL_DQN = {"env_kwargs": {"frame_stack": 4}, "cnn": "nature", "envs_per_worker": 4,
               "t_max": 16, "lr": 1e-4, "lr_anneal": False, "optimizer": "adam",
               "batch_size": 32, "buffer_size": 100_000, "learning_starts": 10_000,
