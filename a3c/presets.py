@@ -39,8 +39,8 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     # 0.99, eps 0.1) with a larger step suits the per-sample mean loss. A step of 2e-2 against
     # 1e-2: the median env steps to solve 119k-142k against 156k-200k (a3c, three runs of 5-7
     # seeds) and 118k against 204k (a2c, 7 seeds). The entropy bonus of 0.01 (the defaults'):
-    # without it, 2 of 94 a3c --lstm runs to 195 (one in CI) went deterministic (a return of
-    # 9-10) and stayed there for their 1.5M steps; with it, 86 of 86 solved (median 102k
+    # without it, 2 of 116 a3c --lstm runs to 195 here (and one in CI) went deterministic (a
+    # return of 9-10) and stayed there for their 1.5M steps; with it, 86 of 86 solved (median 102k
     # against 116k-120k steps), and to 475 it costs nothing measurable (median of 8 seeds:
     # a3c 144k against 140k steps, a2c 123k against 120k).
     ("CartPole-v1", "a3c"): {"envs_per_worker": 32, "t_max": 5, "lr": 2e-2,
