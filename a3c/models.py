@@ -126,9 +126,18 @@ class CNNEncoder(Encoder):
         self.fc = nn.Sequential(init_linear(nn.Linear(n_flat, fc), math.sqrt(2)), nn.ReLU())
         self.scale = 1.0 / scale
         self.out_dim = fc
+        self.channels_last = shape[0] == 1
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.fc(self.convs(self.prepare(obs)))
+        x = self.prepare(obs)
+        if self.channels_last and x.device.type == "cpu":
+            # One channel (every pixel actor-critic's single frame): marked channels-last,
+            # oneDNN's faster convolutions take it, the same arithmetic. Measured (2026-12-19,
+            # one core, the A3C CNN): the backward pass over 20 steps of 16 frames 68 ms
+            # against 110 ms, over one batch of 256 frames 36 against 103 ms; forward passes
+            # unchanged. Not for stacked frames or MinAtar's maps: within 10 % either way.
+            x = x.to(memory_format=torch.channels_last)
+        return self.fc(self.convs(x))
 
     def prepare(self, obs: torch.Tensor) -> torch.Tensor:
         """The network's input: scaled, and standardized per observation with ``frame``."""

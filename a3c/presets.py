@@ -47,7 +47,10 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
                              "entropy_coef": 0.01, "total_steps": 1_000_000},
     ("CartPole-v1", "a2c"): {"envs_per_worker": 32, "t_max": 5, "lr": 2e-2,
                              "entropy_coef": 0.01, "total_steps": 1_000_000},
-    # IMPALA with A3C's settings: solved in 110k-162k env steps, 2.1-2.9 s (seeds 1-5)
+    # IMPALA with A3C's settings: solved in 110k-162k env steps, 2.1-2.9 s (seeds 1-5). No
+    # entropy bonus: on 2026-12-19 seeds 1-24 all solved without it (median 135k env steps)
+    # and with 0.01 (132k), and 60 of 60 --lstm runs to 195 solved without it (median 91k,
+    # at most 121k): the collapse A3C's preset showed (2 of 116) was not seen here.
     ("CartPole-v1", "impala"): {"envs_per_worker": 32, "t_max": 5, "lr": 1e-2,
                                 "entropy_coef": 0.0, "total_steps": 1_000_000},
     # REINFORCE as the seed's chapter 2 trains it, with Adam at 1e-2 (as Spinning Up's VPG on

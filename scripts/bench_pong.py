@@ -56,6 +56,14 @@ def main() -> None:
     print(f"frames/s: {frames:,.0f} (median over the run after 30 s); per core "
           f"{frames / cores:,.0f}; per worker process {frames / a.workers:,.0f} "
           f"(target >= 5,000 per worker core)")
+    # the env steps counted from 30 s to the last row: what the run as a whole got done (the
+    # median of the logged rate above leans on the seconds in which few payloads landed)
+    counted = series(rows, "env_steps")
+    later = [(w, v) for w, v in counted if w >= 30]
+    if len(later) >= 2 and later[-1][0] > later[0][0]:
+        rate = FRAME_SKIP * (later[-1][1] - later[0][1]) / (later[-1][0] - later[0][0])
+        print(f"frames/s from the env-step count, 30 s to the end: {rate:,.0f} (per core "
+              f"{rate / cores:,.0f})")
     print(f"agent steps {s['env_steps']:,}, frames {FRAME_SKIP * s['env_steps']:,}, "
           f"updates {s['updates']:,}, episodes {s['episodes']:,}")
     reached = first_reaching(rows, "charts/return_window", a.target)

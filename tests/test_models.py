@@ -271,6 +271,33 @@ def test_frame_standardization_gives_each_observation_zero_mean_and_unit_std():
     torch.testing.assert_close(scaled.prepare(frames), frames.float() / 255)
 
 
+def test_one_channel_frames_reach_the_convolutions_channels_last_with_the_same_result():
+    """A single frame is marked channels-last for oneDNN's faster convolution backward; the
+    features are the same and the gradients agree to float32 summation order."""
+    import copy
+
+    from a3c.models import make_encoder
+
+    torch.manual_seed(0)
+    enc = make_encoder(PIXELS, [16], pixel_norm="frame")
+    plain = copy.deepcopy(enc)
+    plain.channels_last = False
+    seen: list[tuple[int, ...]] = []
+    enc.convs[0].register_forward_pre_hook(lambda m, args: seen.append(args[0].stride()))
+    frames = torch.randint(0, 256, (64, 1, 84, 84), dtype=torch.uint8)
+    out, ref = enc(frames), plain(frames)
+    assert seen == [(84 * 84, 1, 84, 1)]  # channels-last: the channel stride is 1
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+    w = torch.randn_like(out)
+    (out * w).sum().backward()
+    (ref * w).sum().backward()
+    for p, q in zip(enc.parameters(), plain.parameters(), strict=True):
+        assert p.grad is not None and q.grad is not None
+        assert float((p.grad - q.grad).norm() / q.grad.norm()) < 1e-2
+    stacked = make_encoder(gym.spaces.Box(0, 255, (4, 84, 84), np.uint8), [16])
+    assert not stacked.channels_last
+
+
 def test_the_pixel_norm_reaches_the_model_from_the_config():
     from a3c.models import build_model
 
