@@ -132,10 +132,12 @@ class CNNEncoder(Encoder):
         x = self.prepare(obs)
         if self.channels_last and x.device.type == "cpu":
             # One channel (every pixel actor-critic's single frame): marked channels-last,
-            # oneDNN's faster convolutions take it, the same arithmetic. Measured (2026-12-19,
-            # one core, the A3C CNN): the backward pass over 20 steps of 16 frames 68 ms
-            # against 110 ms, over one batch of 256 frames 36 against 103 ms; forward passes
-            # unchanged. Not for stacked frames or MinAtar's maps: within 10 % either way.
+            # oneDNN's faster convolutions take it. Measured (2026-12-19, one core, the A3C
+            # CNN): the backward pass over 20 steps of 16 frames 68 ms against 110 ms, over
+            # one batch of 256 frames 36 against 103 ms; forward passes unchanged. The same
+            # features; the gradients agree to about 1e-3 relative (its float32 summation
+            # order over the batch; float16 on the wire errs as much). Not for stacked frames
+            # or MinAtar's maps: within 10 % either way there.
             x = x.to(memory_format=torch.channels_last)
         return self.fc(self.convs(x))
 
