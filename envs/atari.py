@@ -22,6 +22,7 @@ import re
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 from envs.families import Family, register_family
 from envs.wrappers import EpisodicLife, FireReset, crop_band, crop_rows, opencv, stack_or_channel
@@ -52,6 +53,22 @@ def crop_resize(rows: tuple[int, int], screen_size: int) -> tuple[int, int]:
     return height, round(top * height / SCREEN_ROWS)
 
 
+class ScreenShape(gym.Wrapper):
+    """An ALE env made with ``obs_type="ram"``, as ``AtariPreprocessing`` needs to see it.
+
+    That wrapper reads the frames it pools from the emulator itself (``ale.getScreenGrayscale``)
+    and takes from the env below only its observation space's shape, for its buffers; what the
+    env below returns each emulated frame is dropped. ale-py's ids copy the 210x160x3 RGB screen
+    as that observation by default; their 128 bytes of RAM cost almost nothing. Measured
+    (2026-12-19, one core, Pong with this family's preprocessing, 5 alternating runs of 5,000
+    agent steps): 8,009 against 6,495 frames/s (median), the same frames."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        rows, cols = env.unwrapped.ale.getScreenDims()  # type: ignore[attr-defined]
+        self.observation_space = gym.spaces.Box(0, 255, (rows, cols), np.uint8)
+
+
 def register() -> None:
     import ale_py
 
@@ -67,7 +84,10 @@ def make(env_id: str, *, training: bool = True, frame_stack: int = 0, noop_max: 
     spec = gym.spec(env_id)
     if spec.kwargs.get("frameskip", 1) != 1:  # ALE/*-v5 skip frames themselves: skip here
         ale_kwargs.setdefault("frameskip", 1)
+    ale_kwargs.setdefault("obs_type", "ram")  # see ScreenShape
     env = gym.make(env_id, **ale_kwargs)
+    if ale_kwargs["obs_type"] == "ram":
+        env = ScreenShape(env)
     size: int | tuple[int, int] = screen_size
     if rows is not None:  # resize so the band is screen_size rows, then keep only the band
         height, first = crop_resize(rows, screen_size)

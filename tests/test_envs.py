@@ -154,6 +154,36 @@ def test_pong_is_cropped_to_its_playing_field():
             make_env("PongNoFrameskip-v4", crop=bad)
 
 
+@pytest.mark.parametrize("spec", ["PongNoFrameskip-v4", "ALE/Breakout-v5"])
+def test_atari_emulator_returns_its_ram_and_the_frames_are_the_screens(spec):
+    """Below the preprocessing the ALE env copies its 128 bytes of RAM each emulated frame, not
+    the screen (envs.atari.ScreenShape); the frames trained on are those made from the RGB
+    screen, step for step (no-op starts, life loss, FIRE and game over included)."""
+    need("ale_py")
+    fast, rgb = make_env(spec), make_env(spec, obs_type="rgb")
+    try:
+        assert fast.unwrapped.observation_space.shape == (128,)
+        assert rgb.unwrapped.observation_space.shape == (210, 160, 3)
+        assert fast.observation_space == rgb.observation_space
+        actions = np.random.default_rng(0).integers(0, fast.action_space.n, 600)
+        ends = 0
+        for seed in (0, 1):
+            a, b = fast.reset(seed=seed)[0], rgb.reset(seed=seed)[0]
+            np.testing.assert_array_equal(a, b)
+            for act in actions:
+                (a, ra, ta, _, _), (b, rb, tb, _, _) = fast.step(act), rgb.step(act)
+                np.testing.assert_array_equal(a, b)
+                assert (ra, ta) == (rb, tb)
+                if ta:
+                    ends += 1
+                    np.testing.assert_array_equal(fast.reset()[0], rgb.reset()[0])
+            assert a.std() > 0
+        assert ends > 0 or spec.startswith("Pong")  # Breakout loses lives within 600 steps
+    finally:
+        fast.close()
+        rgb.close()
+
+
 @pytest.mark.parametrize("spec,family", [
     ("CartPole-v1", "gym"), ("ALE/Pong-v5", "atari"), ("PongNoFrameskip-v4", "atari"),
     ("MinAtar/Breakout-v1", "minatar"), ("VizdoomBasic-v1", "doom"),
