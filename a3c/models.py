@@ -145,9 +145,14 @@ class CNNEncoder(Encoder):
         """The network's input: scaled, and standardized per observation with ``frame``."""
         x = obs.float() * self.scale
         if self.norm == "frame":
+            # two passes, the mean then the norm of the deviations: the same std as
+            # torch.std_mean (to float32 rounding), whose CPU kernel took 820 against 120 us
+            # on 16 frames of 84x84 (2026-12-19, one core), 5 % of a Pong worker's time
             dims = tuple(range(1, x.dim()))
-            std, mean = torch.std_mean(x, dim=dims, keepdim=True)
-            x = (x - mean) / std.clamp(min=FRAME_STD_FLOOR)
+            x = x - x.mean(dim=dims, keepdim=True)
+            n = x[0].numel()
+            std = torch.linalg.vector_norm(x, dim=dims, keepdim=True) / math.sqrt(max(n - 1, 1))
+            x = x / std.clamp(min=FRAME_STD_FLOOR)
         return x
 
 

@@ -261,6 +261,9 @@ def test_frame_standardization_gives_each_observation_zero_mean_and_unit_std():
     frames[1] = torch.randint(0, 256, (1, 84, 84), dtype=torch.uint8)
     frames[2, 0, 0, 0] = 88  # nearly uniform: the std floor keeps it from blowing up
     x = enc.prepare(frames)
+    std, mean = torch.std_mean(frames.double() / 255, dim=(1, 2, 3), keepdim=True)
+    torch.testing.assert_close(x.double(), (frames.double() / 255 - mean)
+                               / std.clamp(min=FRAME_STD_FLOOR), atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(x[:2].mean((1, 2, 3)), torch.zeros(2), atol=1e-5, rtol=0)
     torch.testing.assert_close(x[:2].std((1, 2, 3)), torch.ones(2), atol=1e-4, rtol=0)
     # the ball stands out from the background by 3.9 (in Pong's own frames 3.2), not 0.58
