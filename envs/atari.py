@@ -58,8 +58,8 @@ class ScreenShape(gym.Wrapper):
 
     That wrapper reads the frames it pools from the emulator itself (``ale.getScreenGrayscale``)
     and takes from the env below only its observation space's shape, for its buffers; what the
-    env below returns each emulated frame is dropped. ale-py's ids copy the 210x160x3 RGB screen
-    as that observation by default; their 128 bytes of RAM cost almost nothing. Measured
+    env below returns each emulated frame is dropped. By default ale-py's ids copy the 210x160x3
+    RGB screen into that observation; the emulator's 128 bytes of RAM cost almost nothing. Measured
     (2026-12-19, one core, Pong with this family's preprocessing, 5 alternating runs of 5,000
     agent steps): 8,009 against 6,495 frames/s (median), the same frames."""
 
