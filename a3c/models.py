@@ -150,7 +150,7 @@ class CNNEncoder(Encoder):
             # on 16 frames of 84x84 (2026-12-19, one core), 5 % of a Pong worker's time
             dims = tuple(range(1, x.dim()))
             x = x - x.mean(dim=dims, keepdim=True)
-            n = x[0].numel()
+            n = math.prod(x.shape[1:])
             std = torch.linalg.vector_norm(x, dim=dims, keepdim=True) / math.sqrt(max(n - 1, 1))
             x = x / std.clamp(min=FRAME_STD_FLOOR)
         return x

@@ -106,13 +106,22 @@ def check_spec(spec: str) -> Family:
     return fam
 
 
+def bad_kwargs(spec: str, kwargs: dict[str, Any], e: Exception) -> Exception:
+    """What an env's constructor raised, as the user sees it: an unknown keyword (TypeError)
+    always, a bad value (ValueError, gymnasium's Error) when --env-kwargs gave some, is one
+    line naming the spec; anything else is raised as it was."""
+    if isinstance(e, TypeError) or (kwargs and isinstance(e, ValueError | gym.error.Error)):
+        return UserError(f"bad --env-kwargs for {spec}: {e}")
+    return e
+
+
 def make_env(spec: str, training: bool = True, **kwargs: Any) -> gym.Env:
     """One env for ``spec`` with its family's standard preprocessing."""
     fam = check_spec(spec)
     try:
         return fam.make(spec, training=training, **kwargs)
-    except TypeError as e:
-        raise UserError(f"bad --env-kwargs for {spec}: {e}") from None
+    except (TypeError, ValueError, gym.error.Error) as e:
+        raise bad_kwargs(spec, kwargs, e) from None
 
 
 def make_vec_env(spec: str, num_envs: int, env_kwargs: dict[str, Any] | None = None,
@@ -134,8 +143,8 @@ def make_vec_env(spec: str, num_envs: int, env_kwargs: dict[str, Any] | None = N
             venv = gym.vector.AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.NEXT_STEP)
         else:
             venv = gym.vector.SyncVectorEnv(fns, autoreset_mode=AutoresetMode.NEXT_STEP)
-    except TypeError as e:
-        raise UserError(f"bad --env-kwargs for {spec}: {e}") from None
+    except (TypeError, ValueError, gym.error.Error) as e:
+        raise bad_kwargs(spec, kwargs, e) from None
     mode = venv.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
     if mode != AutoresetMode.NEXT_STEP:
         raise RuntimeError(f"{spec}: vector env autoresets in {mode}, expected NEXT_STEP")

@@ -703,6 +703,19 @@ def test_envpool_episodes_are_whole_games_with_real_scores():
         venv.close()
 
 
+def test_a_bad_env_kwarg_value_is_one_line_naming_the_spec():
+    """A keyword the env takes with a value it refuses (ale-py raises gymnasium's Error) is the
+    same user error as an unknown keyword, for one env and for a vector env."""
+    need("ale_py")
+    for make in (lambda: make_env("PongNoFrameskip-v4", obs_type="bogus"),
+                 lambda: make_vec_env("PongNoFrameskip-v4", 2, {"obs_type": "bogus"})):
+        with pytest.raises(UserError, match="bad --env-kwargs for PongNoFrameskip-v4: "
+                                            "Invalid observation type: bogus"):
+            make()
+    with pytest.raises(UserError, match="bad --env-kwargs for CartPole-v1: .*nope"):
+        make_env("CartPole-v1", nope=1)
+
+
 @pytest.mark.parametrize("spec,kwargs,message", [
     ("envpool:Pong", {}, "expected envpool:GAME-v5"),
     ("envpool:NoSuchGame-v5", {}, "ale-py has no ALE/NoSuchGame-v5"),
