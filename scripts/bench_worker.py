@@ -33,11 +33,13 @@ class TimedEnv:
     def __init__(self, venv: Any):
         self.venv = venv
         self.spent = 0.0
+        self.steps = 0  # agent steps: vector steps times envs
 
     def step(self, actions: Any) -> Any:
         t0 = time.perf_counter()
         out = self.venv.step(actions)
         self.spent += time.perf_counter() - t0
+        self.steps += self.venv.num_envs
         return out
 
     def __getattr__(self, name: str) -> Any:
@@ -104,7 +106,7 @@ def main() -> None:
     p.add_argument("--algo", default="a3c")
     p.add_argument("--rollouts", type=int, default=60, help="payloads timed (after 5 unused)")
     p.add_argument("--target", type=float, default=5000.0,
-                   help="frames/s per core aimed at (issue 18's Pong figure)")
+                   help="frames/s per core aimed at")
     a = p.parse_args()
 
     import torch
@@ -126,14 +128,16 @@ def main() -> None:
     stepper = Stepper(timed, model, cfg.seed)  # type: ignore[arg-type]
     agent = load(algorithm(cfg.algo).agent)(cfg, stepper, flat, 0, cfg.seed)
     totals, envs, steps = [], [], []
+    gradient = False
     for i in range(5 + a.rollouts):
-        timed.spent = 0.0
+        timed.spent, timed.steps = 0.0, 0
         t0 = time.perf_counter()
-        _, _, n = agent.produce(None)
+        tensors, _, _ = agent.produce(None)
         if i >= 5:  # the first payloads pay for allocations and warm caches
             totals.append(time.perf_counter() - t0)
             envs.append(timed.spent)
-            steps.append(n or cfg.envs_per_worker * cfg.t_max)
+            steps.append(timed.steps)
+        gradient = "grad" in tensors
     venv.close()
     per = [1e3 * t / n for t, n in zip(totals, steps, strict=True)]
     env_per = [1e3 * t / n for t, n in zip(envs, steps, strict=True)]
@@ -143,14 +147,14 @@ def main() -> None:
           f"payload, {skip} frame(s) per agent step; medians over {a.rollouts} payloads, one "
           f"core")
     print(f"  env (vector env steps):        {env:.3f} ms per agent step")
-    what = "acting and gradient" if cfg.algo in ("a3c", "a2c") else "acting"
+    what = "acting and gradient" if gradient else "acting"
     print(f"  model ({what}):{' ' * (22 - len(what))}{model_ms:.3f} ms")
     frames = f", {skip * 1e3 / total:,.0f} frames/s" if skip > 1 else ""
     print(f"  whole payload:                 {total:.3f} ms -> {1e3 / total:,.0f} agent steps/s"
           f"{frames} per worker core (the ceiling of launch here)")
     if emu is not None:
         print(f"  the emulator alone:            {emu:.3f} ms -> {skip * 1e3 / emu:,.0f} frames/s; "
-              f"the worker runs at {emu / total:.2f} of it")
+              f"the worker's rate is {emu / total:.2f} of it")
         print(f"  emulator + model:              {emu + model_ms:.3f} ms -> "
               f"{skip * 1e3 / (emu + model_ms):,.0f} frames/s per core with no preprocessing")
         print(f"  {a.target:,.0f} frames/s per core needs {skip * 1e3 / a.target:.3f} ms per "
