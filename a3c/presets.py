@@ -42,7 +42,10 @@ PRESETS: dict[tuple[str, str], dict[str, Any]] = {
     # without it, 2 of 116 a3c --lstm runs to 195 here (and one in CI) went deterministic (a
     # return of 9-10) and stayed there for their 1.5M steps; with it, 86 of 86 solved (median 102k
     # against 116k-120k steps), and to 475 it costs nothing measurable (median of 8 seeds:
-    # a3c 144k against 140k steps, a2c 123k against 120k).
+    # a3c 144k against 140k steps, a2c 123k against 120k). Tried on 2026-12-20 against this
+    # preset (a3c, seeds 1-8 each, median env steps to 475): 153k; --gae-lambda 0.95 147k;
+    # --no-shared-encoder 162k; --lr 4e-2 139k but one seed unsolved in 1M; Adam 3e-3 221k,
+    # 1e-3 693k; --norm-reward solved none in 1M. None solved faster beyond the seeds' spread.
     ("CartPole-v1", "a3c"): {"envs_per_worker": 32, "t_max": 5, "lr": 2e-2,
                              "entropy_coef": 0.01, "total_steps": 1_000_000},
     ("CartPole-v1", "a2c"): {"envs_per_worker": 32, "t_max": 5, "lr": 2e-2,
