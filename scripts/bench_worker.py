@@ -163,4 +163,10 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from a3c.errors import UserError
+
+    try:
+        main()
+    except UserError as e:  # a spec or setting the resolver or the env registry refused
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -42,3 +42,11 @@ def test_bench_worker_splits_a_workers_payload_into_env_and_model():
     # medians of per-payload figures: the parts add up to the whole within their spread
     assert 0.5 * whole <= env + model <= 2.0 * whole
     assert "frames/s" not in out  # CartPole skips no frames: agent steps are the only rate
+
+
+def test_bench_worker_refuses_an_unknown_env_in_one_line():
+    proc = subprocess.run([sys.executable, "scripts/bench_worker.py", "--env", "Nope-v0"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: unknown env 'Nope-v0'")
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
