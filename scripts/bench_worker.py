@@ -3,11 +3,11 @@
 
 Builds what a worker of ``launch --env ENV --algo ALGO`` builds (the resolved preset, its
 vector env, model and payload builder) and times its payloads: the env's share (the vector
-env's steps), the model's (acting and, for a3c/a2c, the gradient) and the rate the two allow
-a worker core, the ceiling of ``launch`` on that core, since the learner and the wire only
-add to it. For an ALE game also the emulator alone (the frames the agent step skips, and the
-two screens its max-pool reads, through ale-py's own calls): the baseline no preprocessing or
-model can beat. Last, this core's float32 matrix product rate, the yardstick for comparing
+env's steps), the model's (acting, and the gradient where the payload is one) and the rate they
+allow a worker core, the ceiling of ``launch`` on that core, since the learner and the wire
+only add to it. For an ALE game also the emulator alone (the frames the agent step skips, and
+the two screens its max-pool reads, through ale-py's own calls): the baseline no preprocessing
+or model can beat. Last, this core's float32 matrix product rate, the yardstick for comparing
 machines and days (the same code ran at 8,100 and at 5,000 Pong frames/s on two days here).
 
     python scripts/bench_worker.py                        # Pong, A3C's preset
@@ -61,10 +61,8 @@ def probe(spec: str, env_kwargs: dict[str, Any], steps: int = 3000) -> tuple[int
         skip = 1
         env: Any = top
         while env is not None and skip == 1:
-            for name in ("frame_skip", "_skip"):
-                value = getattr(env, name, None)
-                if isinstance(value, int) and value > 1:
-                    skip = value
+            value = getattr(env, "frame_skip", getattr(env, "_skip", None))
+            skip = value if isinstance(value, int) and value > 1 else 1
             env = getattr(env, "env", None)
         ale = getattr(top.unwrapped, "ale", None)
         if ale is None or skip == 1:
