@@ -1,9 +1,11 @@
 # Developer entry points (see README.md): make lint | test | test-fast | bench
+# test-fast: the unit and integration tiers without their slow runs (tests/learning is slow)
 .PHONY: lint test test-fast bench
 
 lint:
 	ruff check .
 	mypy
+	lint-imports
 
 test:
 	pytest

@@ -95,7 +95,7 @@ def actor_critic_loss(logp: torch.Tensor, entropy: torch.Tensor, values: torch.T
     """policy + value_coef * value - entropy_coef * entropy, averaged over real transitions.
 
     ``logp`` [B] (log pi(a|s) of the actions taken), ``entropy`` [B] and ``values`` [B] carry
-    gradients (an action head gives the first two, a3c.heads); the rest are targets. The value
+    gradients (an action head gives the first two, a3c.nn.heads); the rest are targets. The value
     term is 0.5 * (R - V)^2, the policy term -log pi(a|s) * A with A held fixed.
     """
     count = mask.sum().clamp(min=1.0)

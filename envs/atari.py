@@ -70,7 +70,7 @@ class ScreenShape(gym.Wrapper):
 
 
 def register() -> None:
-    import ale_py
+    import ale_py  # an optional extra (atari): imported when the family is used
 
     gym.register_envs(ale_py)
 
@@ -111,11 +111,4 @@ FAMILY = register_family(Family(
     "atari", "Atari 2600 via ale-py, DeepMind preprocessing",
     ("PongNoFrameskip-v4", "ALE/Pong-v5", "ALE/Breakout-v5"),
     lambda spec: spec.startswith("ALE/") or "NoFrameskip" in spec, make, extra="atari",
-    modules=("ale_py",), register_ids=register, pixel=True, records_episodes=True,
-    # 20-step rollouts for the actor-critics (as pytorch-a3c's). With Pong cropped to its
-    # playing field (CROPS), A3C reached +18 in 6.5, 7.0 and 8.4 minutes on 2 cores (seeds 2,
-    # 3 and 1, scripts/bench_pong.py) at 4,070-4,120 frames/s per core; 5-step rollouts
-    # reached it in 8.2 minutes with seed 1 but only +13 in 25 with seed 2, at 3,430-3,460
-    # frames/s per core. Uncropped, the static score and bars stalled it at -20
-    # (tests/catch_env.py).
-    presets={"a3c": {"t_max": 20}, "a2c": {"t_max": 20}, "impala": {"t_max": 20}}))
+    modules=("ale_py",), register_ids=register, pixel=True, records_episodes=True))

@@ -45,20 +45,10 @@ def make_box2d(spec: str, *, training: bool = True, frame_skip: int = 2, frame_s
     return env
 
 
-# rl-baselines3-zoo's PPO for the MuJoCo envs it has not tuned one by one: VecNormalize and
-# SB3's PPO defaults (2048 steps per update, 10 epochs of minibatches of 64, lr 3e-4, lambda
-# 0.95, separate [64, 64] tanh networks, 0.5 clipping), split over two workers. Not measured
-# here beyond HalfCheetah-v5, which has a preset of its own (a3c.presets).
-_MUJOCO_PPO = {"norm_obs": True, "norm_reward": True, "envs_per_worker": 1, "t_max": 1024,
-               "minibatches": 32, "epochs": 10, "lr": 3e-4, "lr_anneal": False,
-               "optimizer": "adam", "gae_lambda": 0.95, "entropy_coef": 0.0,
-               "max_grad_norm": 0.5, "shared_encoder": False, "total_steps": 1_000_000}
-
 MUJOCO_FAMILY = register_family(Family(
     "mujoco", "MuJoCo robots (continuous control)", ("HalfCheetah-v5", "Hopper-v5"),
     lambda spec: bool(_MUJOCO.match(spec)), make_mujoco, extra="mujoco", modules=("mujoco",),
-    register_ids=lambda: None, native_vector=True, priority=40,
-    presets={"ppo": _MUJOCO_PPO}))
+    register_ids=lambda: None, native_vector=True, priority=40))
 
 BOX2D_FAMILY = register_family(Family(
     "box2d", "Box2D: LunarLander(Continuous), BipedalWalker, CarRacing (pixels)",

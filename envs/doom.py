@@ -50,8 +50,4 @@ def make(env_id: str, *, training: bool = True, frame_skip: int = 4, frame_stack
 FAMILY = register_family(Family(
     "doom", "ViZDoom scenarios", ("VizdoomBasic-v1", "VizdoomDefendCenter-v1"),
     lambda spec: spec.startswith("Vizdoom"), make, extra="doom", modules=("vizdoom",),
-    register_ids=register, pixel=True, records_episodes=True,
-    # ViZDoom's scenarios are short and easy next to Atari: explore over 50k steps, not 1M,
-    # and learn from 4 sampled transitions per env step (the CPU learner bounds the rate)
-    presets={"dqn": {"total_steps": 500_000, "learning_starts": 5_000, "replay_ratio": 4.0,
-                     "target_update": 500}}))
+    register_ids=register, pixel=True, records_episodes=True))

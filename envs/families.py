@@ -2,9 +2,9 @@
 
 A family says which spec strings are its own, how to make one env with its standard
 preprocessing, which pip extra installs it, whether its frames are the 84x84 pixels the pixel
-presets are for, its own presets, and whether each env copy needs a process of its own.
-``make_env``, ``family_of``, spec checking, frame stacking, ``a3c envs`` and the presets loop
-over these records; nothing else names a family.
+presets are for (the presets are data: a3c/config/presets/), and whether each env copy needs
+a process of its own. ``make_env``, ``family_of``, spec checking, frame stacking, ``a3c envs``
+and the presets loop over these records; nothing else names a family.
 """
 
 from __future__ import annotations
@@ -36,8 +36,6 @@ class Family:
     register_ids: Callable[[], None] | None = None
     # [C, 84, 84] uint8 frames: the pixel presets apply, and a frame_stack kwarg stacks frames
     pixel: bool = False
-    # per algorithm, settings over the pixel presets (pixel families) or on their own
-    presets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     # each copy needs its own process (one emulator per process); a callable decides per spec
     one_per_process: bool | Callable[[str, Mapping[str, Any]], bool] = False
     # the maker wraps RecordEpisodeStatistics below its training-only wrappers, so episodes are

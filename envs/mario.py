@@ -66,7 +66,7 @@ class IntRAM:
 
 
 def _patch_rom() -> None:
-    from nes_py import _rom
+    from nes_py import _rom  # an optional extra (mario): imported when the family is used
 
     if getattr(_rom.ROM, "_a3c_patched", False):
         return
@@ -82,7 +82,7 @@ def smb_class() -> type:
         with contextlib.redirect_stderr(io.StringIO()), warnings.catch_warnings():
             warnings.simplefilter("ignore")
             _patch_rom()
-            from gym_super_mario_bros.smb_env import SuperMarioBrosEnv
+            from gym_super_mario_bros.smb_env import SuperMarioBrosEnv  # an optional extra (mario)
 
         class CompatSMB(SuperMarioBrosEnv):
             @property
@@ -102,7 +102,7 @@ _SMB: type | None = None
 
 def action_set(name: str) -> list[list[str]]:
     smb_class()
-    from gym_super_mario_bros import actions
+    from gym_super_mario_bros import actions  # an optional extra (mario)
 
     if name not in ACTION_SETS:
         raise UserError(f"mario: actions must be one of {', '.join(ACTION_SETS)}, got {name!r}")
@@ -123,7 +123,7 @@ class MarioEnv(gym.Env):
         about 15% of a Mario step)."""
         smb = smb_class()
         self.copy_frames = copy_frames
-        from nes_py.wrappers import JoypadSpace
+        from nes_py.wrappers import JoypadSpace  # an optional extra (mario)
 
         self.nes = smb(rom_mode=rom_mode, lost_levels=lost_levels, target=target)
         self.combos = action_set(actions)
@@ -183,19 +183,8 @@ def make(spec: str, *, training: bool = True, actions: str = "SIMPLE_MOVEMENT",
                           frame_stack=frame_stack, max_episode_steps=max_episode_steps)
 
 
-_ACTOR_CRITIC = {"gamma": 0.9, "env_kwargs": {"actions": "RIGHT_ONLY"}}
 FAMILY = register_family(Family(
     "mario", "Super Mario Bros. (gym-super-mario-bros on nes-py)",
     ("mario:SuperMarioBros-1-1-v0", "mario:SuperMarioBros-v0"), prefixed("mario"), make,
     extra="mario", modules=("gym_super_mario_bros", "nes_py"), pixel=True,
-    records_episodes=True,
-    # The actor-critics: RIGHT_ONLY's 5 actions (no walking left) and gamma 0.9, as
-    # uvipen's A3C and PPO for Mario discount; the reward is dense (x progress each step),
-    # so a short horizon still sees a pit coming. On 1-1, A2C seed 1 over 60 minutes: the
-    # flag in 85% of 20 evaluation episodes, against 20-40% with SIMPLE_MOVEMENT and 0.99
-    # (the two changes measured together, README, Super Mario Bros.).
-    # PPO: 4 envs per worker, so two workers' 128-step rollouts make CleanRL's Atari batch of
-    # 1,024 steps. The emulator, not the network, bounds a worker (about 115 env steps/s),
-    # and 16 envs made an update every 22 s (53 in 20 minutes).
-    presets={"a3c": _ACTOR_CRITIC, "a2c": _ACTOR_CRITIC, "impala": _ACTOR_CRITIC,
-             "ppo": {**_ACTOR_CRITIC, "envs_per_worker": 4}}))
+    records_episodes=True))

@@ -111,7 +111,7 @@ class PoolVector(gym.vector.VectorEnv):
 
     def reset(self, *, seed: int | list[int] | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        import envpool
+        import envpool  # an optional extra (envpool): imported when the family is used
 
         if self.pool is None or seed is not None:  # EnvPool takes its seed when built
             first = seed[0] if isinstance(seed, list) else seed
@@ -159,5 +159,4 @@ def make_vec(spec: str, num_envs: int, kwargs: dict[str, Any], training: bool
 FAMILY = register_family(Family(
     "envpool", "Atari on EnvPool's C++ engine (training; evaluation on ale-py)",
     ("envpool:Pong-v5", "envpool:Breakout-v5"), prefixed("envpool"), make, extra="envpool",
-    modules=("envpool", "ale_py"), pixel=True, records_episodes=True, make_vec=make_vec,
-    presets=atari.FAMILY.presets))
+    modules=("envpool", "ale_py"), pixel=True, records_episodes=True, make_vec=make_vec))

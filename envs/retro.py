@@ -30,7 +30,7 @@ def make(spec: str, *, training: bool = True, combos: list[list[str]] | None = N
          frame_skip: int = 4, frame_stack: int = 0, screen_size: int = 84,
          state: str | None = None, max_episode_steps: int = 4500,
          render_mode: str | None = None) -> gym.Env:
-    import stable_retro
+    import stable_retro  # an optional extra (retro): imported when the family is used
 
     game = spec.partition(":")[2]
     sonic = game.startswith("SonicTheHedgehog")

@@ -300,10 +300,10 @@ def trace_step(env: gym.Env, info: dict[str, Any], reward: float) -> dict[str, A
 
 def draw_episode(trace: list[dict[str, Any]], path: str) -> None:
     """Spread price (bid/ask), position and cumulative P&L of one episode, as a PNG."""
-    import matplotlib
+    import matplotlib  # start-up cost: only a3c play --picture draws
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after matplotlib.use
 
     steps = np.arange(len(trace))
     bid = np.array([t["bid"] for t in trace])
@@ -335,13 +335,7 @@ FAMILY = register_family(Family(
     "trading", "market-making spread trading (this project's)",
     ("trading:spread", "SpreadTrading-v0"),
     lambda spec: spec.startswith("trading:") or spec == "SpreadTrading-v0", make,
-    records_episodes=True, frames=False, trace=trace_step, picture=draw_episode,
-    # a small MLP, a short horizon (the signal turns every few steps)
-    presets={"dqn": {"hidden": [64, 64], "envs_per_worker": 8, "t_max": 16, "lr": 1e-3,
-                     "lr_anneal": False, "optimizer": "adam", "gamma": 0.9,
-                     "buffer_size": 50_000, "learning_starts": 1000, "replay_ratio": 4.0,
-                     "target_update": 500, "eps_fraction": 0.2, "eps_end": 0.02,
-                     "total_steps": 300_000, "max_grad_norm": 10.0, "target_window": 100}}))
+    records_episodes=True, frames=False, trace=trace_step, picture=draw_episode))
 
 
 # The reference material's two baselines -----------------------------------------------------

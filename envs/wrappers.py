@@ -35,7 +35,7 @@ def opencv() -> Any:
     OpenCV's own pool only contends with the other workers for the cores."""
     global _CV2
     if _CV2 is None:
-        import cv2
+        import cv2  # start-up cost: only the frame wrappers resize
 
         cv2.setNumThreads(1)
         _CV2 = cv2

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from a3c.config import TrainConfig
-from a3c.models import Model
-from a3c.payloads import check_gradients
-from a3c.protocol import Message, parse_stats
+from a3c.config.schema import TrainConfig
+from a3c.nn.models import Model
+from a3c.wire.payloads import check_gradients
+from a3c.wire.protocol import Message, parse_stats
 from envs import EnvInfo
 from learner.base import Barrier, Outcome, Rule
 
@@ -42,11 +42,9 @@ class A3CRule(Rule):
 
     def apply(self, grad: np.ndarray, version: int, progress: float) -> Applied:
         """Apply a flat gradient computed at parameter ``version`` unless it is too stale."""
-        staleness = self.version - version
-        if staleness < 0:
-            return Applied(False, staleness, reason="future")
-        if staleness > self.cfg.ac.max_staleness:
-            return Applied(False, staleness, reason="stale")
+        staleness, why = self.staleness(version, self.cfg.ac.max_staleness)
+        if why:
+            return Applied(False, staleness, reason=why)
         self.flat.set_grad(grad)
         norm, lr = self.step(progress)
         self.version += 1
@@ -56,7 +54,7 @@ class A3CRule(Rule):
                live: set[bytes]) -> Outcome:
         result = self.apply(msg.tensors["grad"], msg.version, progress)
         if not result.applied:
-            return Outcome(release=[worker], dropped=1, staleness=[result.staleness])
+            return Outcome.drop(worker, result.staleness)
         return Outcome(release=[worker], updates=1, staleness=[result.staleness],
                        stats={"grad_norm": result.grad_norm}, per_worker={worker: 1})
 
@@ -70,8 +68,9 @@ class A2CRule(A3CRule):
 
     def submit(self, worker: bytes, msg: Message, progress: float,
                live: set[bytes]) -> Outcome:
-        if msg.version != self.version:  # computed before the last step: too late
-            return Outcome(release=[worker], dropped=1, staleness=[self.version - msg.version])
+        lag, why = self.staleness(msg.version, 0)  # computed before the last step: too late
+        if why:
+            return Outcome.drop(worker, lag)
         weight = max(parse_stats(msg.body).steps, 1)
         self.barrier.add(worker, (np.array(msg.tensors["grad"]), weight), time.monotonic())
         return self._maybe_step(live, progress)

@@ -15,10 +15,12 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 import torch
 
-from a3c.config import TrainConfig
-from a3c.models import Model
-from a3c.params import FlatParams
-from a3c.protocol import Message
+from a3c.config.algorithms import algorithm
+from a3c.config.schema import TrainConfig
+from a3c.nn.models import ActorCritic, Model
+from a3c.nn.params import FlatParams
+from a3c.wire.payloads import RolloutSchema, check_rollout
+from a3c.wire.protocol import Message
 from envs import EnvInfo
 from learner.optim import make_optimizer
 
@@ -35,12 +37,17 @@ class Outcome:
     stats: dict[str, float] = field(default_factory=dict)  # loss terms computed on the learner
     per_worker: dict[bytes, int] = field(default_factory=dict)  # updates credited per worker
 
+    @classmethod
+    def drop(cls, worker: bytes, lag: int) -> Outcome:
+        """A payload not used (too stale, or from a version this rule has not made)."""
+        return cls(release=[worker], dropped=1, staleness=[lag])
+
 
 class Rule:
     """Base of the update rules: the model, its flat parameters, optimizer and version.
 
     Every rule is built the same way, ``Rule(model, cfg, env)``, by the learner from its
-    algorithm's record (a3c.algorithms); the record also names the payload kind the socket
+    algorithm's record (a3c.config.algorithms); the record also names the payload kind the socket
     loop hands it."""
 
     host_only = False  # True: the rule works on numpy views of the parameters (no GPU)
@@ -78,6 +85,13 @@ class Rule:
         """Raise ProtocolError unless ``msg`` carries this rule's payload with the right shapes."""
         raise NotImplementedError
 
+    def staleness(self, version: int, bound: int) -> tuple[int, str]:
+        """How many versions behind the current one a payload made at ``version`` is, and why
+        it must be dropped: '' when within ``bound``, 'stale' beyond it, 'future' for a
+        version this rule has not made (a worker of another run, or a restarted learner's)."""
+        lag = self.version - version
+        return lag, "future" if lag < 0 else "stale" if lag > bound else ""
+
     def submit(self, worker: bytes, msg: Message, progress: float,
                live: set[bytes]) -> Outcome:
         """Use a validated payload from ``worker`` (``live``: the workers known now)."""
@@ -114,6 +128,26 @@ class Rule:
         self.model.load_state_dict(state["model"])  # copies onto the model's device
         self.optimizer.load_state_dict(state["optimizer"])
         self.version = int(state["version"])
+
+
+Batch = dict[str, np.ndarray]
+
+
+class RolloutRule(Rule):
+    """A rule fed rollouts (ppo, impala): its actor-critic and the rollouts' schema, whose
+    bootstrap observation the algorithm's record says whether to expect."""
+
+    def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
+        super().__init__(model, cfg, env)
+        assert isinstance(model, ActorCritic)
+        self.ac = model
+        space = env.observation_space
+        self.schema = RolloutSchema(tuple(space.shape or ()), np.dtype(space.dtype).name,
+                                    model.policy.spec, model.lstm_size,
+                                    algorithm(cfg.algo).bootstrap_obs)
+
+    def check(self, msg: Message) -> None:
+        check_rollout(msg, self.schema)
 
 
 def clip_grad_norm(grad: torch.Tensor, max_norm: float) -> float:

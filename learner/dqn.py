@@ -20,11 +20,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from a3c.config import TrainConfig
+from a3c.config.schema import TrainConfig
 from a3c.losses import double_dqn_target, q_learning_update
-from a3c.models import Model, QNetwork
-from a3c.payloads import check_transitions, discrete_actions
-from a3c.protocol import Message, ProtocolError
+from a3c.nn.models import Model, QNetwork
+from a3c.wire.payloads import check_transitions, discrete_actions
+from a3c.wire.protocol import Message, ProtocolError
 from envs import EnvInfo
 from learner.base import Outcome, Rule
 from learner.replay import Replay

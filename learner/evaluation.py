@@ -18,13 +18,14 @@ import statistics
 import time
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from a3c.config import TrainConfig
-from a3c.protocol import EVAL, Episode, Message
-from a3c.transport import name_of
+from a3c.config.schema import TrainConfig
+from a3c.wire.protocol import EVAL, Episode, Message
+from a3c.wire.transport import name_of
 from learner.base import Rule
 
 SHARE_SEED_STRIDE = 1000  # each share's envs start at seed + stride * share
@@ -80,10 +81,14 @@ class Evaluation:
 class Evaluator:
     """The evaluations of one run: when one is due, who holds which share, what came back."""
 
-    def __init__(self, cfg: TrainConfig, rule: Rule, log: Callable[[str], None]):
+    def __init__(self, cfg: TrainConfig, rule: Rule, log: Callable[[str], None], *,
+                 save_best: Callable[[Evaluation], Path] | None = None,
+                 write_failed: Callable[[str, OSError], None] | None = None):
         self.cfg = cfg
         self.rule = rule
         self.log = log
+        self.save_best = save_best  # writes checkpoints/best.pt (LearnerRun.save_best)
+        self.write_failed = write_failed
         self.current: Evaluation | None = None
         self.next_at = cfg.stop.eval_every  # env steps of the next periodic evaluation
         self.best = -math.inf
@@ -174,6 +179,19 @@ class Evaluator:
             self.start("periodic", live, self.cfg.stop.eval_every_episodes, seed, env_steps,
                        self.cfg.stop.eval_greedy)
         return ended
+
+    def keep_if_best(self, ev: Evaluation, line: str) -> None:
+        """Keep the parameters of ``ev`` as best.pt when it beats every earlier periodic
+        evaluation (``line``: how the log shows it); a failed write is counted, not fatal."""
+        if not self.is_best(ev) or self.save_best is None:
+            return
+        try:
+            saved = f"saved {self.save_best(ev)}"
+        except OSError as e:
+            if self.write_failed is not None:
+                self.write_failed("best.pt", e)
+            saved = "best.pt not written"
+        self.log(f"best evaluation so far: {line}; {saved}")
 
     def is_best(self, ev: Evaluation) -> bool:
         """Whether ``ev`` (with episodes) beats every earlier periodic evaluation."""

@@ -14,31 +14,17 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from a3c.config import TrainConfig
 from a3c.losses import actor_critic_loss, vtrace
-from a3c.models import ActorCritic, Model
-from a3c.payloads import check_rollout
-from a3c.protocol import Message
-from envs import EnvInfo
-from learner.base import Outcome, Rule
-from learner.ppo import Batch, rollout_schema
+from a3c.wire.protocol import Message
+from learner.base import Batch, Outcome, RolloutRule
 
 
-class ImpalaRule(Rule):
-    def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
-        super().__init__(model, cfg, env)
-        assert isinstance(model, ActorCritic)
-        self.ac = model
-        self.schema = rollout_schema(model, env, bootstrap_obs=True)
-
-    def check(self, msg: Message) -> None:
-        check_rollout(msg, self.schema)
-
+class ImpalaRule(RolloutRule):
     def submit(self, worker: bytes, msg: Message, progress: float,
                live: set[bytes]) -> Outcome:
-        lag = self.version - msg.version
-        if lag < 0 or lag > self.cfg.ac.max_staleness:
-            return Outcome(release=[worker], dropped=1, staleness=[lag])
+        lag, why = self.staleness(msg.version, self.cfg.ac.max_staleness)
+        if why:
+            return Outcome.drop(worker, lag)
         stats = self.learn(msg.tensors, progress)
         return Outcome(release=[worker], updates=1, staleness=[lag], stats=stats,
                        per_worker={worker: 1})

@@ -18,21 +18,21 @@ from types import FrameType
 import torch
 import zmq
 
-from a3c.algorithms import algorithm, load
-from a3c.checkpoint import has_checkpoints
-from a3c.config import LearnerOptions, TrainConfig
+from a3c.acting.episodes import evaluate_episodes
+from a3c.config.algorithms import algorithm, load
+from a3c.config.resolve import Resolved
+from a3c.config.schema import LearnerOptions, TrainConfig
+from a3c.config.settings import nested, target_value
 from a3c.errors import UserError
-from a3c.evaluate import evaluate_episodes
-from a3c.keys import server_keys, start_authenticator
-from a3c.metrics import MetricsLogger
-from a3c.models import build_model, configure_torch, signature_extra
-from a3c.params import model_signature
-from a3c.protocol import Episode, success_rate
-from a3c.resolve import Resolved
-from a3c.runs import RunDir, RunLock, atomic_write, default_run_dir, trim_rows
-from a3c.settings import nested, target_value
-from a3c.tracking import WandbTracker
-from a3c.transport import bind_router, is_loopback
+from a3c.nn.models import build_model, configure_torch, signature_extra
+from a3c.nn.params import model_signature
+from a3c.runs.checkpoint import has_checkpoints
+from a3c.runs.folder import RunDir, RunLock, atomic_write, default_run_dir, trim_rows
+from a3c.runs.metrics import MetricsLogger, columns
+from a3c.runs.tracking import WandbTracker
+from a3c.wire.keys import server_keys, start_authenticator
+from a3c.wire.protocol import Episode, success_rate
+from a3c.wire.transport import bind_router, is_loopback
 from envs import env_info
 from learner.base import Rule
 from learner.evaluation import SHARE_SEED_STRIDE, Share
@@ -177,7 +177,8 @@ def _bind_and_serve(cfg: TrainConfig, opts: LearnerOptions, folder: RunDir, rule
 def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
            max_workers: int, tracker: WandbTracker | None) -> int:
     t0 = time.monotonic()
-    metrics = MetricsLogger(run.folder.path, tracker=tracker, on_error=run.write_failed,
+    metrics = MetricsLogger(run.folder.path, columns(algorithm(run.cfg.algo)), tracker=tracker,
+                            on_error=run.write_failed,
                             purge_step=run.restored.env_steps if run.restored else None)
     threading.excepthook = _thread_failed
     server = make_server(run, sock, endpoint, max_bytes=max_bytes, log=log,
@@ -185,7 +186,7 @@ def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
     try:
         return _serve_run(run, server, tracker, t0)
     finally:
-        server.close()  # its socket monitor, before the socket and context close
+        server.monitor.close()  # before the socket and context close
 
 
 def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | None,
@@ -287,7 +288,7 @@ def _final_evaluation(run: LearnerRun, server: LearnerServer) -> list[Episode]:
 
 def _thread_failed(args: threading.ExceptHookArgs) -> None:
     """A helper thread (TensorBoard's event writer) that dies of a failed write says so in one
-    line; its owner counts the failure and carries on (a3c.metrics). Anything else is a bug
+    line; its owner counts the failure and carries on (a3c.runs.metrics). Anything else is a bug
     and shows its traceback."""
     if isinstance(args.exc_value, OSError):
         log(f"{args.thread.name if args.thread else 'a thread'} stopped: {args.exc_value}")

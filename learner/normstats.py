@@ -1,5 +1,5 @@
 """The learner's half of --norm-obs and --norm-reward: each payload's statistics delta is
-checked and merged into the model's running statistics (a3c.normalize explains the design).
+checked and merged into the model's running statistics (a3c.nn.normalize explains the design).
 
 A payload of a run that normalizes carries, beside its own tensors, ``norm_obs_n`` [1],
 ``norm_obs_mean`` and ``norm_obs_m2`` (the observation shape), and the same three for
@@ -21,10 +21,10 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from a3c.algorithms import Algorithm
-from a3c.config import TrainConfig
-from a3c.normalize import OBS, RET, RunningNorm
-from a3c.protocol import Message, ProtocolError, Stats
+from a3c.config.algorithms import Algorithm
+from a3c.config.schema import TrainConfig
+from a3c.nn.normalize import OBS, RET, RunningNorm
+from a3c.wire.protocol import Message, ProtocolError, Stats
 from envs import EnvInfo
 
 MAX_ABS_MEAN = 1e8  # beyond this a mean (or a standard deviation) is garbage, not data

@@ -17,49 +17,31 @@ from collections import defaultdict
 import numpy as np
 import torch
 
-from a3c.config import TrainConfig
+from a3c.config.schema import TrainConfig
 from a3c.losses import gae, normalize_advantages, ppo_loss
-from a3c.models import ActorCritic, Model
-from a3c.payloads import RolloutSchema, check_rollout
-from a3c.protocol import Message
+from a3c.nn.models import Model
+from a3c.wire.protocol import Message
 from envs import EnvInfo
-from learner.base import Barrier, Outcome, Rule
-
-Batch = dict[str, np.ndarray]
+from learner.base import Barrier, Batch, Outcome, RolloutRule
 
 
-def rollout_schema(model: ActorCritic, env: EnvInfo, bootstrap_obs: bool = False
-                   ) -> RolloutSchema:
-    """The rollouts an actor-critic's workers send for this env."""
-    space = env.observation_space
-    return RolloutSchema(tuple(space.shape or ()), np.dtype(space.dtype).name,
-                         model.policy.spec, model.lstm_size, bootstrap_obs)
-
-
-class PPORule(Rule):
+class PPORule(RolloutRule):
     def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
         super().__init__(model, cfg, env)
-        assert isinstance(model, ActorCritic)
-        self.ac = model
-        self.schema = rollout_schema(model, env)
         self.barrier: Barrier[Batch] = Barrier(cfg.ac.sync_timeout)
         self.kl_coef = cfg.ppo.kl_coef
         self.rng = np.random.default_rng(cfg.seed)
 
-    def check(self, msg: Message) -> None:
-        check_rollout(msg, self.schema)
-
     def submit(self, worker: bytes, msg: Message, progress: float,
                live: set[bytes]) -> Outcome:
-        lag = self.version - msg.version
-        if self.cfg.ppo.asynchronous:
-            if lag < 0 or lag > self.cfg.ppo.max_policy_lag:
-                return Outcome(release=[worker], dropped=1, staleness=[lag])
+        asynchronous = self.cfg.ppo.asynchronous
+        lag, why = self.staleness(msg.version, self.cfg.ppo.max_policy_lag if asynchronous else 0)
+        if why:
+            return Outcome.drop(worker, lag)
+        if asynchronous:
             stats = self.learn([msg.tensors], progress)
             return Outcome(release=[worker], updates=1, staleness=[lag], stats=stats,
                            per_worker={worker: 1})
-        if lag != 0:
-            return Outcome(release=[worker], dropped=1, staleness=[lag])
         self.barrier.add(worker, msg.tensors, time.monotonic())
         return self._maybe_learn(live, progress, time.monotonic())
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch
 
 
 class SumTree:
@@ -277,7 +278,6 @@ class Replay:
               "terminated", "done")
 
     def state_dict(self) -> dict[str, Any]:
-        import torch
 
         state: dict[str, Any] = {k: torch.from_numpy(getattr(self, k).copy())
                                  for k in self.ARRAYS}

@@ -11,10 +11,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from a3c.metrics import COLUMNS, REJECT_COUNTERS, MetricsLogger
-from a3c.protocol import Episode, success_rate
-from a3c.runs import process_start, write_json
-from a3c.status import plain_line
+from a3c.config.algorithms import algorithm
+from a3c.runs.folder import process_start, write_json
+from a3c.runs.metrics import REJECT_COUNTERS, MetricsLogger, columns
+from a3c.runs.status import plain_line
+from a3c.wire.protocol import Episode, success_rate
 from learner.base import Outcome
 from learner.evaluation import Evaluation, Evaluator
 from learner.roster import Roster
@@ -55,6 +56,7 @@ class Reporter:
         self.roster = roster
         self.evaluator = evaluator
         self.metrics = metrics
+        self.columns = set(columns(algorithm(run.cfg.algo)))
         self.endpoint = endpoint
         self.log = log
         self.lines = lines  # also log a status line every LINE_EVERY_S
@@ -104,6 +106,11 @@ class Reporter:
                 + f" (version {ev.version}, {ev.env_steps:,} env steps, "
                 f"{time.monotonic() - ev.started:.1f}s)")
 
+    def count_bytes(self, *, received: int = 0, sent: int = 0) -> None:
+        """Bytes of one message in or out (transport/bytes_*)."""
+        self.interval.bytes_in += received
+        self.interval.bytes_out += sent
+
     def periodic(self, now: float) -> None:
         """Metrics every --log-every seconds, status.json twice a second, a log line."""
         if now - self.last_metrics >= self.run.cfg.run.log_every:
@@ -143,7 +150,7 @@ class Reporter:
             "transport/worker_wait_frac": iv.wait_s / (dt * live) if live else None,
         }
         for k, v in iv.losses.items():
-            if f"losses/{k}" in COLUMNS:
+            if f"losses/{k}" in self.columns:  # its record's metrics (others are not shown)
                 values[f"losses/{k}"] = _mean(v)
         if values.get("losses/action_std") is not None:  # Box actions: shown in the status
             self.action_std = values["losses/action_std"]

@@ -1,6 +1,6 @@
 """The learner's roster of workers: who is live, their slots, what each has done.
 
-Entries are keyed by routing id (``NAME~token``, a3c.transport.routing_id) and shown by name.
+Entries are keyed by routing id (``NAME~token``, a3c.wire.transport.routing_id) and shown by name.
 A name is one worker: a second live connection claiming it is refused (``identity``), unless,
 under CURVE, it holds the same key (the same worker reconnecting), and each name is bound to
 the first key it was seen with, so another allowlisted key cannot speak for it. A worker's
@@ -14,8 +14,8 @@ from collections.abc import Callable, Container, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-from a3c.protocol import ProtocolError, Stats
-from a3c.transport import name_of
+from a3c.wire.protocol import ProtocolError, Stats
+from a3c.wire.transport import name_of
 from learner.trust import Backing
 
 
@@ -70,6 +70,38 @@ class Roster:
 
     def entries(self) -> list[tuple[bytes, WorkerEntry]]:
         return list(self.workers.items())
+
+    def slot_of(self, identity: bytes) -> int:
+        """A worker's slot (after every slot for one this roster does not know)."""
+        entry = self.workers.get(identity)
+        return entry.slot if entry is not None else self.max_workers
+
+    def known(self, identity: bytes, run_id: str, own_run: str,
+              peer: tuple[str | None, int | None]) -> WorkerEntry:
+        """The entry of the worker sending a message of run ``run_id`` (peer: its CURVE key
+        and connection).
+
+        A worker this process has not welcomed but that carries this run's id was welcomed
+        before: by this learner before it forgot the worker (missed heartbeats), or by this
+        run's learner before a restart from checkpoint. It is taken back as it is, and its
+        payload judged by the normal staleness rules.
+        """
+        if not run_id:
+            raise ProtocolError("unknown_worker", "say hello first")
+        if run_id != own_run:
+            raise ProtocolError("run_id", f"run {run_id!r} is not this run ({own_run})")
+        user_id, fd = peer
+        return self.admit(identity, verb="rejoined", user_id=user_id, fd=fd)
+
+    def tell_stop(self, identity: bytes) -> bool:
+        """Whether a STOP is still owed to this worker (each is told once; it exits when
+        told); it counts as told from now on."""
+        entry = self.workers.get(identity)
+        if entry is not None and entry.state == "stopped":
+            return False
+        if entry is not None:
+            entry.state = "stopped"
+        return True
 
     def admit(self, identity: bytes, *, host: str = "", pid: int = 0, verb: str = "joined",
               user_id: str | None = None, fd: int | None = None) -> WorkerEntry:

@@ -1,6 +1,6 @@
 """A run's durable state: its counters, its checkpoints (written on their schedule, restored
-on --resume) and its summary. The learner alone writes these files (a3c.runs has the paths,
-a3c.checkpoint the crash-safe writes)."""
+on --resume) and its summary. The learner alone writes these files (a3c.runs.folder has the paths,
+a3c.runs.checkpoint the crash-safe writes)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,9 @@ from typing import Any
 
 import torch
 
-from a3c.checkpoint import (
+from a3c.config.schema import TrainConfig
+from a3c.errors import UserError
+from a3c.runs.checkpoint import (
     encode_checkpoint,
     latest_checkpoint,
     load_checkpoint,
@@ -26,9 +28,7 @@ from a3c.checkpoint import (
     set_aside,
     tidy,
 )
-from a3c.config import TrainConfig
-from a3c.errors import UserError
-from a3c.runs import RunDir, RunLock, atomic_write, trim_rows, write_json
+from a3c.runs.folder import RunDir, RunLock, atomic_write, trim_rows, write_json
 from learner.base import Rule
 from learner.evaluation import Evaluation
 from learner.stoprules import StopRules

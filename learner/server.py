@@ -10,18 +10,17 @@ around the loop each have one job: the roster of workers (learner.roster), the s
 
 from __future__ import annotations
 
-import math
 import time
 import traceback
 from collections.abc import Callable
 
 import numpy as np
 import zmq
-from zmq.utils.monitor import recv_monitor_message
 
-from a3c.algorithms import Algorithm, algorithm
-from a3c.metrics import MetricsLogger
-from a3c.protocol import (
+from a3c.config.algorithms import Algorithm, algorithm
+from a3c.config.settings import nested
+from a3c.runs.metrics import MetricsLogger
+from a3c.wire.protocol import (
     ERROR,
     EVALUATED,
     HEARTBEAT,
@@ -38,9 +37,9 @@ from a3c.protocol import (
     parse_evaluated,
     parse_stats,
 )
-from a3c.settings import nested
-from a3c.transport import name_of, recv, send
+from a3c.wire.transport import name_of, recv, send
 from learner.base import Outcome
+from learner.connections import ConnectionMonitor, HelloPacer
 from learner.evaluation import Evaluation, Evaluator
 from learner.normstats import NormStats
 from learner.reporting import Reporter
@@ -50,14 +49,6 @@ from learner.trust import Trust
 
 DRAIN_LIMIT = 256  # messages handled per poll before replies are flushed
 PERIODIC_S = 0.25
-# hellos: one per connection per HELLO_GAP_S, and a bucket of HELLO_BURST welcomes refilled at
-# HELLO_RATE a second for all connections together; beyond them a hello gets a short 'busy'
-# error, not a welcome with the parameters
-HELLO_GAP_S = 0.5
-HELLO_RATE = 20.0
-HELLO_BURST = 64.0
-MONITORED = (zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
-             | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
 EVAL_SEED_OFFSET = 1_000_000  # evaluation envs never share the training envs' seeds
 
 
@@ -71,7 +62,7 @@ class LearnerServer:
         self.algo = algo
         self.run = run
         self.rule = run.rule
-        self.rule.slot_of = self._slot_of
+        self.rule.slot_of = roster.slot_of
         self.stop = run.stop
         self.counters = run.counters
         self.roster = roster
@@ -86,21 +77,20 @@ class LearnerServer:
         self.replies: dict[bytes, int] = {}  # answers due at the next flush
         self.last_periodic = 0.0
         self.final = False  # training is over: payloads are answered, not learned from
-        # disconnects forget workers at once; failed handshakes (CURVE) are counted
-        self.monitor: zmq.Socket | None = sock.get_monitor_socket(MONITORED)
-        self.last_hello: dict[bytes, float] = {}
-        self.hello_tokens, self.hello_refill = HELLO_BURST, time.monotonic()
-        self.handshake_logged = 0.0
+        self.pacer = HelloPacer(roster.max_workers)
+
+        def closed(fd: int) -> None:  # a closed connection forgets its workers at once
+            for identity in roster.disconnected(fd):
+                self.waiting.pop(identity, None)
+                self.pacer.forget(identity)
+
+        def failed() -> int:  # a failed handshake (CURVE) is counted
+            self.counters.rejected["handshake"] += 1
+            return self.counters.rejected["handshake"]
+
+        self.monitor = ConnectionMonitor(sock, closed, failed, log)
         self.peer: tuple[str | None, int | None] = (None, None)  # of the message in hand
         self.curve = bool(sock.getsockopt(zmq.CURVE_SERVER))  # senders carry a ZAP User-Id
-        self.closing: set[int] = set()  # connections of workers told to stop, still open
-
-    def close(self) -> None:
-        """Stop the socket monitor (before the socket and its context close)."""
-        if self.monitor is not None:
-            self.sock.disable_monitor()
-            self.monitor.close(0)
-            self.monitor = None
 
     def serve(self) -> str:
         """Run until stopped; returns the stop reason."""
@@ -117,7 +107,7 @@ class LearnerServer:
 
     def pump(self) -> None:
         """Handle what arrives within 50 ms (up to DRAIN_LIMIT messages), then reply."""
-        self.watch()
+        self.monitor.watch()
         if self.sock.poll(50, zmq.POLLIN):
             for _ in range(DRAIN_LIMIT):
                 try:
@@ -129,51 +119,29 @@ class LearnerServer:
                     break
             self.flush_replies()
 
-    def watch(self) -> None:
-        """Socket monitor events: a closed connection forgets its workers now (a synchronous
-        step goes on without them at once); a failed handshake is counted and logged (at most
-        once a minute)."""
-        while self.monitor is not None and self.monitor.poll(0):
-            event = recv_monitor_message(self.monitor)
-            if event["event"] == zmq.EVENT_DISCONNECTED:
-                self.closing.discard(int(event["value"]))
-                for identity in self.roster.disconnected(int(event["value"])):
-                    self.waiting.pop(identity, None)
-                    self.last_hello.pop(identity, None)
-                continue
-            self.counters.rejected["handshake"] += 1
-            now = time.monotonic()
-            if now - self.handshake_logged >= 60.0:
-                self.handshake_logged = now
-                self.log(f"a connection failed its handshake (a client without an allowlisted "
-                         f"CURVE key?); {self.counters.rejected['handshake']} so far")
-
     def handle(self, frames: list[zmq.Frame]) -> None:
         """Decode, validate and dispatch one message; never raises on bad input."""
         identity = frames[0].bytes
         self.peer = _peer(frames, self.curve)
         try:
             msg = decode(frames[1:], max_bytes=self.max_bytes)
-            self.reporter.interval.bytes_in += msg.nbytes
+            self.reporter.count_bytes(received=msg.nbytes)
             self.dispatch(identity, msg)
-        except ProtocolError as e:
-            self.reject(identity, e)
+        except ProtocolError as err:  # bad input: an error reply and a counter, nothing else
+            rejected = self.counters.rejected
+            rejected[err.reason] += 1
+            if sum(rejected.values()) <= 20 or err.reason in ("signature", "version"):
+                self.log(f"rejected a message from {name_of(identity)!r}: {err}")
+            self._send(identity, error_message(err.reason, err.detail, run_id=self.run.run_id))
         except Exception:  # a bug, not bad input: report it and keep serving
             self.counters.rejected["internal"] += 1
             self.log("internal error handling a message:\n" + traceback.format_exc())
-
-    def reject(self, identity: bytes, err: ProtocolError) -> None:
-        rejected = self.counters.rejected
-        rejected[err.reason] += 1
-        if sum(rejected.values()) <= 20 or err.reason in ("signature", "version"):
-            self.log(f"rejected a message from {name_of(identity)!r}: {err}")
-        self._send(identity, error_message(err.reason, err.detail, run_id=self.run.run_id))
 
     def dispatch(self, identity: bytes, msg: Message) -> None:
         if msg.kind == HELLO:
             self.on_hello(identity, msg)
             return
-        entry = self.known(identity, msg)
+        entry = self.roster.known(identity, msg.run_id, self.run.run_id, self.peer)
         if msg.kind == self.algo.payload and self.final:
             self.replies[identity] = msg.seq  # its answer: an evaluation share, or stop
         elif msg.kind == self.algo.payload:
@@ -191,22 +159,6 @@ class LearnerServer:
         else:
             raise ProtocolError("unexpected", f"a learner does not accept {msg.kind!r}")
 
-    def known(self, identity: bytes, msg: Message) -> WorkerEntry:
-        """The entry of the worker sending a message of this run.
-
-        A worker this process has not welcomed but that carries this run's id was welcomed
-        before: by this learner before it forgot the worker (missed heartbeats), or by this
-        run's learner before a restart from checkpoint. It is taken back as it is, and its
-        payload judged by the normal staleness rules.
-        """
-        if not msg.run_id:
-            raise ProtocolError("unknown_worker", "say hello first")
-        if msg.run_id != self.run.run_id:
-            raise ProtocolError("run_id", f"run {msg.run_id!r} is not this run "
-                                          f"({self.run.run_id})")
-        user_id, fd = self.peer
-        return self.roster.admit(identity, verb="rejoined", user_id=user_id, fd=fd)
-
     def on_hello(self, identity: bytes, msg: Message) -> None:
         body = msg.body
         sig = body.get("signature", "")
@@ -219,10 +171,9 @@ class LearnerServer:
         if msg.tensors:
             raise ProtocolError("shape", "hello carries no tensors")
         if self.stop.reason is not None:
-            self._send(identity, Message(STOP, run_id=self.run.run_id, seq=msg.seq,
-                                         body={"reason": self.stop.reason}))
+            self._send(identity, stop_message(self.run.run_id, self.stop.reason, msg.seq))
             return
-        self.pace_hello(identity)
+        self.pacer.admit(identity)
         user_id, fd = self.peer
         entry = self.roster.admit(identity, host=host, pid=pid, user_id=user_id, fd=fd)
         entry.version = self.rule.version
@@ -231,27 +182,6 @@ class LearnerServer:
         self._send(identity, Message(WELCOME, run_id=self.run.run_id, seq=msg.seq,
                                      version=self.rule.version, body=body,
                                      tensors={"params": self.rule.params()}), copy=True)
-
-    def pace_hello(self, identity: bytes) -> None:
-        """ProtocolError 'busy' for a hello too soon after this connection's last one, or
-        beyond the welcomes all connections may get now (each welcome carries the model)."""
-        now = time.monotonic()
-        if now - self.last_hello.get(identity, -math.inf) < HELLO_GAP_S:
-            raise ProtocolError("busy", f"one hello per {HELLO_GAP_S}s per connection")
-        self.hello_tokens = min(HELLO_BURST,
-                                self.hello_tokens + (now - self.hello_refill) * HELLO_RATE)
-        self.hello_refill = now
-        if self.hello_tokens < 1.0:
-            raise ProtocolError("busy", "too many hellos now; try again in a second")
-        self.hello_tokens -= 1.0
-        self.last_hello[identity] = now
-        if len(self.last_hello) > 4 * self.roster.max_workers:  # bounded memory
-            self.last_hello = {i: t for i, t in self.last_hello.items()
-                               if now - t < HELLO_GAP_S}
-
-    def _slot_of(self, identity: bytes) -> int:
-        entry = self.roster.get(identity)
-        return entry.slot if entry is not None else self.roster.max_workers
 
     def on_payload(self, identity: bytes, entry: WorkerEntry, msg: Message) -> None:
         """Gradients, a rollout or transitions: validated in full, then given to the rule
@@ -321,7 +251,8 @@ class LearnerServer:
                 self._send(identity, share)
                 continue
             if self.final:
-                self._stop(identity, seq)
+                if self.roster.tell_stop(identity):
+                    self._send(identity, stop_message(self.run.run_id, self.stop.reason, seq))
                 continue
             entry = self.roster.get(identity)
             tensors = {}
@@ -337,8 +268,8 @@ class LearnerServer:
 
     def _send(self, identity: bytes, msg: Message, copy: bool = False) -> None:
         try:
-            self.reporter.interval.bytes_out += send(self.sock, msg, identity, copy=copy,
-                                                     wire_dtype=self.run.cfg.run.wire_dtype)
+            self.reporter.count_bytes(sent=send(self.sock, msg, identity, copy=copy,
+                                                wire_dtype=self.run.cfg.run.wire_dtype))
         except zmq.ZMQError:
             self.counters.rejected["unroutable"] += 1  # the peer is gone or its queue is full
 
@@ -359,17 +290,11 @@ class LearnerServer:
         self.roster.forget_silent(now, self.run.cfg.run.heartbeat_timeout, self.waiting)
         self.evaluator.give_up(self.roster.live())
         cfg, c = self.run.cfg, self.counters
-        ev = self.evaluator.tick(sorted(self.roster.live(), key=self._slot_of), c.env_steps,
-                                 cfg.seed + EVAL_SEED_OFFSET + c.env_steps)
+        ev = self.evaluator.tick(sorted(self.roster.live(), key=self.roster.slot_of),
+                                 c.env_steps, cfg.seed + EVAL_SEED_OFFSET + c.env_steps)
         if ev is not None:
             self.reporter.evaluated(ev)
-            if self.evaluator.is_best(ev):
-                try:
-                    saved = f"saved {self.run.save_best(ev)}"
-                except OSError as e:
-                    self.run.write_failed("best.pt", e)
-                    saved = "best.pt not written"
-                self.log(f"best evaluation so far: {self.reporter.eval_line(ev)}; {saved}")
+            self.evaluator.keep_if_best(ev, self.reporter.eval_line(ev))
         self.reporter.periodic(now)
         self.run.checkpoint_if_due(now)
         if self.run.lock is not None:
@@ -381,7 +306,8 @@ class LearnerServer:
         self.final = True
         cfg = self.run.cfg
         self.evaluator.current = None  # a periodic one still running is superseded
-        ev = self.evaluator.start("final", sorted(self.roster.live(), key=self._slot_of), episodes,
+        ev = self.evaluator.start("final", sorted(self.roster.live(), key=self.roster.slot_of),
+                                  episodes,
                                   cfg.seed + EVAL_SEED_OFFSET, self.counters.env_steps,
                                   cfg.stop.eval_greedy)
         for identity, seq in list(self.waiting.items()):  # held at a barrier, or in flight
@@ -397,23 +323,14 @@ class LearnerServer:
         self.evaluator.finished()
         return ev
 
-    def _stop(self, identity: bytes, seq: int = 0) -> None:
-        """Tell one worker the run is over (once: it exits when told)."""
-        entry = self.roster.get(identity)
-        if entry is not None and entry.state == "stopped":
-            return
-        self._send(identity, Message(STOP, run_id=self.run.run_id, seq=seq,
-                                     body={"reason": self.stop.reason or "stopped"}))
-        if entry is not None:
-            entry.state = "stopped"
-
     def stop_workers(self) -> None:
         """Queue a STOP for every known worker not told yet (zmq sends them while the learner
         finishes)."""
         for identity, entry in self.roster.entries():
-            self._stop(identity)
+            if self.roster.tell_stop(identity):
+                self._send(identity, stop_message(self.run.run_id, self.stop.reason))
             if entry.fd is not None:
-                self.closing.add(entry.fd)
+                self.monitor.closing.add(entry.fd)
 
     def drain_with_stop(self, seconds: float) -> None:
         """Answer STOP to whatever arrives for ``seconds`` (a hello or payload in flight), or
@@ -422,11 +339,11 @@ class LearnerServer:
         deadline = time.monotonic() + seconds
         poller = zmq.Poller()
         poller.register(self.sock, zmq.POLLIN)
-        if self.monitor is not None:
-            poller.register(self.monitor, zmq.POLLIN)
+        if self.monitor.socket is not None:
+            poller.register(self.monitor.socket, zmq.POLLIN)
         while (remaining := deadline - time.monotonic()) > 0:
-            self.watch()
-            if self.monitor is not None and not self.closing:
+            self.monitor.watch()
+            if self.monitor.settled():
                 return
             ready = dict(poller.poll(max(1, int(remaining * 1000))))
             if self.sock not in ready:
@@ -435,8 +352,12 @@ class LearnerServer:
                 frames = recv(self.sock)
             except zmq.Again:
                 continue
-            self._send(frames[0].bytes, Message(STOP, run_id=self.run.run_id,
-                                                body={"reason": reason}))
+            self._send(frames[0].bytes, stop_message(self.run.run_id, reason))
+
+
+def stop_message(run_id: str, reason: str | None, seq: int = 0) -> Message:
+    """The run is over: a worker told so exits."""
+    return Message(STOP, run_id=run_id, seq=seq, body={"reason": reason or "stopped"})
 
 
 def _peer(frames: list[zmq.Frame], curve: bool) -> tuple[str | None, int | None]:
@@ -462,7 +383,8 @@ def make_server(run: LearnerRun, sock: zmq.Socket, endpoint: str, *, max_bytes: 
                 ) -> LearnerServer:
     """The socket loop with its parts (roster, reporter) for one run on a bound socket."""
     roster = Roster(max_workers, log)
-    evaluator = Evaluator(run.cfg, run.rule, log)
+    evaluator = Evaluator(run.cfg, run.rule, log, save_best=run.save_best,
+                          write_failed=run.write_failed)
     reporter = Reporter(run, roster, evaluator, metrics, endpoint=endpoint, log=log,
                         lines=status_lines)
     algo = algorithm(run.cfg.algo)

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Iterable
 
-from a3c.config import StopConfig
+from a3c.config.schema import StopConfig
 
 
 class StopRules:

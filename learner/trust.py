@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from a3c.algorithms import Algorithm
-from a3c.config import TrainConfig
-from a3c.protocol import Message, ProtocolError, Stats
+from a3c.config.algorithms import Algorithm
+from a3c.config.schema import TrainConfig
+from a3c.wire.protocol import Message, ProtocolError, Stats
 from envs import EnvInfo
 
 # where the env has no time limit, an episode under way when a worker joined is taken to be

@@ -27,7 +27,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchlib import ROOT, launch, series  # noqa: E402
 
-PY = [sys.executable, "-m", "a3c.cli"]
+PY = [sys.executable, "-m", "a3c.app.cli"]
 NETNS = str(ROOT / "scripts" / "netns_cluster.sh")
 
 

@@ -104,8 +104,8 @@ def pong_gradient(path: Path) -> int:
     import numpy as np
     import torch
 
-    from a3c.models import build_model
-    from a3c.resolve import resolve
+    from a3c.config.resolve import resolve
+    from a3c.nn.models import build_model
     from envs import env_info
 
     cfg = resolve({"env": PONG, "algo": "a3c"}).cfg
@@ -127,8 +127,8 @@ def sender(address: str, index: int, grad_path: str, wire_dtype: str, until: flo
     """A synthetic A3C worker: hello, then the same gradient at its last version, forever."""
     import numpy as np
 
-    from a3c.models import configure_torch
-    from a3c.protocol import GRADIENTS, HELLO, PARAMS, STOP, WELCOME, Message, Stats
+    from a3c.nn.models import configure_torch
+    from a3c.wire.protocol import GRADIENTS, HELLO, PARAMS, STOP, WELCOME, Message, Stats
     from workers.client import LearnerClient
 
     configure_torch()
@@ -171,7 +171,7 @@ def ceiling_once(grad_path: Path, numel: int, wire_dtype: str, senders: int, sec
     address = f"tcp://127.0.0.1:{port}"
     run_dir = tmp / f"ceiling-{wire_dtype}"
     learner = subprocess.Popen(
-        [sys.executable, "-m", "a3c.cli", "learner", "--env", PONG, "--algo", "a3c",
+        [sys.executable, "-m", "a3c.app.cli", "learner", "--env", PONG, "--algo", "a3c",
          "--bind", address, "--run-dir", str(run_dir), "--wire-dtype", wire_dtype,
          "--target-return", "none", "--total-steps", str(10 ** 12), "--eval-episodes", "0",
          "--checkpoint-every", "3600", "--time-limit", str(seconds + 60)],

@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchlib import launch  # noqa: E402
 
-from a3c.evaluate import load_model  # noqa: E402
+from a3c.acting.episodes import load_model  # noqa: E402
 from envs import make_env  # noqa: E402
 from envs.trading import evaluate_policy, flip_policy, random_policy  # noqa: E402
 

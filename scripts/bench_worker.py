@@ -110,11 +110,11 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from a3c.algorithms import algorithm, load
-    from a3c.models import build_model
-    from a3c.params import FlatParams
-    from a3c.resolve import resolve
-    from a3c.stepper import Stepper
+    from a3c.acting.stepper import Stepper
+    from a3c.config.algorithms import algorithm, load
+    from a3c.config.resolve import resolve
+    from a3c.nn.models import build_model
+    from a3c.nn.params import FlatParams
     from envs import make_vec_env
 
     cfg = resolve({"env": a.env, "algo": a.algo}).cfg

@@ -25,7 +25,7 @@ class Run:
 
 def launch(run_dir: Path, *args: str, timeout: float) -> Run:
     """``launch --workers ... ARGS`` into ``run_dir``; raises with its output if it fails."""
-    cmd = [sys.executable, "-m", "a3c.cli", "launch", "--plain", "--run-dir", str(run_dir),
+    cmd = [sys.executable, "-m", "a3c.app.cli", "launch", "--plain", "--run-dir", str(run_dir),
            *args]
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT,
@@ -160,7 +160,7 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
               + ("" if rate is None else f", success (info['is_success']) in {rate:.0%}"))
     sys.path.insert(0, str(ROOT))  # the project's modules, for the replays below
     if info_keys and a.eval_episodes:
-        from a3c.api import load_policy
+        from a3c.app.api import load_policy
 
         policy = load_policy(run_dir)
         played = play_episodes(a.env, a.eval_episodes, a.seed + 10_000, policy)
@@ -170,7 +170,7 @@ def return_after_minutes(doc: str, *, env: str, algo: str, minutes: float, port:
         print(f"the final policy's most likely actions, {len(played)} episodes: "
               f"{info_line(played, info_keys)}")
     if a.random_episodes:
-        from a3c.resolve import read_run_config
+        from a3c.config.resolve import read_run_config
 
         # in the run's env kwargs: random play over the actions the agent had (a preset's
         # RIGHT_ONLY on Mario), not the env's default set
@@ -198,7 +198,7 @@ def play_episodes(spec: str, episodes: int, seed: int, policy: Any = None,
                   deterministic: bool = False, env_kwargs: dict | None = None
                   ) -> list[tuple[float, dict]]:
     """(return, last info) of ``episodes`` episodes in ``spec``'s evaluation env (no
-    training-only wrappers: real game scores) by ``policy`` (an ``a3c.api.Policy``, its
+    training-only wrappers: real game scores) by ``policy`` (an ``a3c.app.api.Policy``, its
     actions sampled as the final evaluation's, or its most likely ones if ``deterministic``)
     or, without one, uniformly random actions in the env made with ``env_kwargs``: the
     baseline a trained agent is compared with."""

@@ -48,11 +48,11 @@ import zmq
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from a3c import protocol as P  # noqa: E402
-from a3c.protocol import Message, Stats, decode, encode  # noqa: E402
-from a3c.transport import routing_id  # noqa: E402
+from a3c.wire import protocol as P  # noqa: E402
+from a3c.wire.protocol import Message, Stats, decode, encode  # noqa: E402
+from a3c.wire.transport import routing_id  # noqa: E402
 
-PY = [sys.executable, "-m", "a3c.cli"]
+PY = [sys.executable, "-m", "a3c.app.cli"]
 KINDS = ("worker_kill", "worker_stop", "learner_kill", "proxy_cut", "proxy_delay", "disk_full",
          "hostile")
 RECOVERY_LIMIT_S = 30.0

@@ -57,11 +57,11 @@ q() { printf '%q ' "$@"; }
 
 start() {
   local keys; keys=$(mktemp -d)
-  "$PY" -m a3c.cli keys generate "$keys" --workers $(( ${#WORKER_HOSTS[@]} * WORKERS )) >/dev/null
+  "$PY" -m a3c.app.cli keys generate "$keys" --workers $(( ${#WORKER_HOSTS[@]} * WORKERS )) >/dev/null
   on "$LEARNER" "mkdir -p $DIR/keys/allowed $DIR/logs"
   $SCP "$keys/learner.key" "$keys/learner.key_secret" "$LEARNER:$DIR/keys/"
   $SCP "$keys"/allowed/* "$LEARNER:$DIR/keys/allowed/"
-  on "$LEARNER" "cd $DIR && nohup $PY -m a3c.cli learner --bind tcp://0.0.0.0:$PORT \
+  on "$LEARNER" "cd $DIR && nohup $PY -m a3c.app.cli learner --bind tcp://0.0.0.0:$PORT \
       --keys keys --run-dir run $(q "${EXTRA[@]}") > logs/$LEARNER-learner.log 2>&1 & \
       echo \$! > learner.pid"
   echo "learner on $LEARNER:$PORT"
@@ -73,7 +73,7 @@ start() {
     for _ in $(seq 1 "$WORKERS"); do
       $SCP "$keys/workers/worker-$slot.key" "$keys/workers/worker-$slot.key_secret" \
         "$h:$DIR/keys/workers/"
-      on "$h" "cd $DIR && nohup $PY -m a3c.cli worker --connect tcp://$CONNECT:$PORT \
+      on "$h" "cd $DIR && nohup $PY -m a3c.app.cli worker --connect tcp://$CONNECT:$PORT \
           --keys keys --key-name worker-$slot --index $slot \
           > logs/$h-worker-$slot.log 2>&1 & echo \$! >> worker.pid"
       slot=$(( slot + 1 ))

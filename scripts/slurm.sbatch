@@ -38,12 +38,12 @@ CPUS=${SLURM_CPUS_ON_NODE:-2}
 WORKERS_PER_NODE=${WORKERS_PER_NODE:-$(( CPUS > 1 ? CPUS - 1 : 1 ))}
 
 mkdir -p "$RUN_DIR"
-"$PY" -m a3c.cli keys generate "$RUN_DIR/keys" \
+"$PY" -m a3c.app.cli keys generate "$RUN_DIR/keys" \
     --workers $(( N_WORKER_NODES * WORKERS_PER_NODE )) >/dev/null
 echo "learner on $LEARNER:$PORT, $N_WORKER_NODES worker nodes x $WORKERS_PER_NODE workers"
 
 srun --nodes=1 --ntasks=1 --nodelist="$LEARNER" \
-    "$PY" -m a3c.cli learner --bind "tcp://0.0.0.0:$PORT" --keys "$RUN_DIR/keys" \
+    "$PY" -m a3c.app.cli learner --bind "tcp://0.0.0.0:$PORT" --keys "$RUN_DIR/keys" \
     --run-dir "$RUN_DIR/run" --resume auto "$@" >> "$RUN_DIR/learner.log" 2>&1 &
 LEARNER_PID=$!
 
@@ -55,7 +55,7 @@ for n in $(seq 1 "$N_WORKER_NODES"); do
   srun --nodes=1 --ntasks=1 --nodelist="${NODES[$n]}" bash -c '
       for i in $(seq 0 $(( '"$WORKERS_PER_NODE"' - 1 ))); do
         k=$(( '"$first"' + i ))
-        '"$PY"' -m a3c.cli worker --connect "tcp://'"$LEARNER"':'"$PORT"'" \
+        '"$PY"' -m a3c.app.cli worker --connect "tcp://'"$LEARNER"':'"$PORT"'" \
             --keys "'"$RUN_DIR"'/keys" --key-name "worker-$k" --index "$k" \
             >> "'"$RUN_DIR"'/worker-$k.log" 2>&1 &
       done

@@ -13,10 +13,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from a3c.config import TrainConfig
+from a3c.config.schema import TrainConfig
 from a3c.losses import actor_critic_loss, gae
-from a3c.models import ActorCritic
-from a3c.params import FlatParams
+from a3c.nn.models import ActorCritic
+from a3c.nn.params import FlatParams
 from workers.rollout import Rollout
 
 

@@ -5,7 +5,7 @@
                       (ppo; impala, whose rollouts also carry the bootstrap observation)
     TransitionAgent   epsilon-greedy on action values; transitions (dqn, qlearn)
 
-Each algorithm's record (a3c.algorithms) names its agent, which the worker builds as
+Each algorithm's record (a3c.config.algorithms) names its agent, which the worker builds as
 ``Agent(cfg, stepper, flat, slot, seed)``; the record also says whether the worker pipelines
 (computes its next payload while the learner answers the previous one, one version of lag) or
 waits for the step its payload belongs to (a2c, synchronous ppo).
@@ -18,11 +18,11 @@ from typing import Protocol
 
 import numpy as np
 
-from a3c.algorithms import algorithm
-from a3c.config import TrainConfig
-from a3c.models import ActorCritic
-from a3c.params import FlatParams
-from a3c.stepper import Stepper, epsilon_greedy
+from a3c.acting.stepper import Stepper, epsilon_greedy
+from a3c.config.algorithms import algorithm
+from a3c.config.schema import TrainConfig
+from a3c.nn.models import ActorCritic
+from a3c.nn.params import FlatParams
 from envs import frame_stack
 from workers.a3c import A3CGradients
 from workers.rollout import RolloutCollector
@@ -74,7 +74,7 @@ class GradientAgent:
 
 
 class RolloutAgent:
-    """ppo and impala: the rollout itself (a3c.payloads.check_rollout is its schema); the
+    """ppo and impala: the rollout itself (a3c.wire.payloads.check_rollout is its schema); the
     learner computes the advantages. Where the record asks for it, the observation after the
     last step travels too (the learner values it with its own parameters)."""
 

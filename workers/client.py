@@ -23,9 +23,9 @@ from collections.abc import Callable
 import zmq
 from zmq.utils.monitor import recv_monitor_message
 
-from a3c.keys import ClientKeys
-from a3c.protocol import STOP, Message, ProtocolError, decode
-from a3c.transport import connect_dealer, recv, routing_id, send
+from a3c.wire.keys import ClientKeys
+from a3c.wire.protocol import STOP, Message, ProtocolError, decode
+from a3c.wire.transport import connect_dealer, recv, routing_id, send
 
 MONITORED = (zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
              | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)

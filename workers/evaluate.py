@@ -10,11 +10,11 @@ from collections.abc import Callable
 import gymnasium as gym
 import numpy as np
 
-from a3c.config import TrainConfig
-from a3c.evaluate import evaluate_episodes
-from a3c.models import Model, build_model
-from a3c.params import FlatParams
-from a3c.protocol import Episode, EvalRequest
+from a3c.acting.episodes import evaluate_episodes
+from a3c.config.schema import TrainConfig
+from a3c.nn.models import Model, build_model
+from a3c.nn.params import FlatParams
+from a3c.wire.protocol import Episode, EvalRequest
 
 
 class EvalPlayer:

@@ -21,10 +21,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from a3c.config import TrainConfig
+from a3c.acting.stepper import Stepper
+from a3c.config.schema import TrainConfig
 from a3c.losses import actor_critic_loss, episode_returns, normalize_advantages
-from a3c.params import FlatParams
-from a3c.stepper import Stepper
+from a3c.nn.params import FlatParams
 from workers.agents import Payload, Tick, actor_critic_of
 
 

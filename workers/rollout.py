@@ -1,4 +1,4 @@
-"""Collecting fixed-length rollouts over a vector env (see ``a3c.stepper`` for the rules)."""
+"""Collecting fixed-length rollouts over a vector env (see ``a3c.acting.stepper`` for the rules)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from a3c.models import ActorCritic, State
-from a3c.stepper import Stepper
+from a3c.acting.stepper import Stepper
+from a3c.nn.models import ActorCritic, State
 
 
 @dataclass

@@ -19,14 +19,17 @@ from types import FrameType
 
 import torch
 
-from a3c.algorithms import Algorithm, algorithm, load
-from a3c.config import TrainConfig, WorkerOptions
+from a3c.acting.stepper import Stepper
+from a3c.config.algorithms import Algorithm, algorithm, load
+from a3c.config.schema import TrainConfig, WorkerOptions
+from a3c.config.settings import from_dict, to_argv
 from a3c.errors import UserError
-from a3c.keys import client_keys
-from a3c.models import build_model, configure_torch, signature_extra
-from a3c.normalize import NormDelta
-from a3c.params import FlatParams, model_signature
-from a3c.protocol import (
+from a3c.nn.models import build_model, configure_torch, signature_extra
+from a3c.nn.normalize import NormDelta
+from a3c.nn.params import FlatParams, model_signature
+from a3c.runs.folder import is_process, read_json
+from a3c.wire.keys import client_keys
+from a3c.wire.protocol import (
     ERROR,
     EVAL,
     EVALUATED,
@@ -42,10 +45,7 @@ from a3c.protocol import (
     parse_eval_request,
     require,
 )
-from a3c.runs import is_process, read_json
-from a3c.settings import from_dict, to_argv
-from a3c.stepper import Stepper
-from a3c.transport import connect_address
+from a3c.wire.transport import connect_address
 from envs import make_vec_env
 from workers.agents import Agent
 from workers.client import LearnerClient
@@ -355,7 +355,7 @@ def _run_many(opts: WorkerOptions) -> int:
     children = []
     for i in range(opts.workers):
         child = dataclasses.replace(opts, workers=1, index=opts.index + i)
-        children.append(subprocess.Popen([sys.executable, "-m", "a3c.cli", "worker",
+        children.append(subprocess.Popen([sys.executable, "-m", "a3c.app.cli", "worker",
                                            *to_argv(child)]))
 
     def forward(signum: int, frame: FrameType | None) -> None:

@@ -1,0 +1,111 @@
+"""Per-env, per-algorithm hyperparameters, kept as data as rl-baselines3-zoo keeps them.
+
+Each algorithm has one file, ``presets/<algo>.yaml``, keyed by env id and by env family. Its
+``defaults`` entry is the algorithm's measured defaults (``--defaults measured``); every other
+entry is a preset. The layers, lowest first: dataclass defaults < the measured defaults (or,
+with ``--defaults a3c-paper``, the dataclass defaults alone, the A3C paper's) < the preset
+for (--env, --algo) < --config file < flags; ``--no-preset`` skips the preset. A preset is
+the a3c-paper settings it was measured over, then ``pixel`` (for families of 84x84 frames),
+then the env's family, then the env id itself. Presets are for speed, the defaults for
+correctness. The files are checked as they are read: an unknown setting, one the algorithm
+does not read, a bad value or a key that names neither a family nor a known env is an error.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from a3c.config.algorithms import ALGORITHMS, algorithm
+from a3c.config.settings import SETTINGS, check_value, coerce
+from envs import FAMILIES, check_spec, family
+
+FOLDER = Path(__file__).with_name("presets")
+MEASURED = "defaults"  # the entry holding the algorithm's measured defaults
+PIXEL = "pixel"  # the entry beneath the families whose records say ``pixel``
+PAPER = "a3c-paper"
+
+
+def _copy(values: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: (dict(v) if isinstance(v, dict) else list(v) if isinstance(v, list) else v)
+            for k, v in values.items()}
+
+
+def check_entry(algo: str, key: str, values: Any, where: str) -> None:
+    """ValueError unless ``values`` maps settings ``algo`` reads to values they accept."""
+    if not isinstance(values, Mapping):
+        raise ValueError(f"{where}: {key} must map settings to values")
+    record = algorithm(algo)
+    for name, raw in values.items():
+        s = SETTINGS.get(name)
+        if s is None:
+            raise ValueError(f"{where}: {key} sets {name!r}, which is no setting")
+        if not record.reads(s.group):
+            raise ValueError(f"{where}: {key} sets {name!r}, which {algo} does not read")
+        check_value(s, coerce(s, raw))
+
+
+@functools.cache
+def entries(algo: str) -> dict[str, dict[str, Any]]:
+    """The entries of ``algo``'s file by key (checked; {} where the file does not exist)."""
+    path = FOLDER / f"{algo}.yaml"
+    if not path.is_file():
+        return {}
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: must map env ids and families to settings")
+    for key, values in data.items():
+        check_entry(algo, str(key), values, str(path))
+    return {str(k): dict(v) for k, v in data.items()}
+
+
+def paper_settings() -> dict[str, Any]:
+    """The dataclass defaults (the A3C paper's optimizer: RMSProp shared by the workers, alpha
+    0.99, eps 0.1 inside the square root, lr 7e-4 annealed to 0, clipping at 40; the rest as
+    in every version before 2026-12-16) of every setting that some algorithm's measured
+    defaults change. ``--defaults a3c-paper`` puts them beneath everything, and every preset
+    carries them beneath its own, since presets were measured over them."""
+    names = sorted({k for a in ALGORITHMS for k in entries(a).get(MEASURED, {})})
+    return {k: SETTINGS[k].default for k in names}
+
+
+def defaults_for(algo: str, name: str) -> tuple[dict[str, Any], str]:
+    """The defaults layer beneath presets, files and flags, and its label: the algorithm's
+    measured defaults (``--defaults measured``) or the A3C paper's (``a3c-paper``)."""
+    if name == PAPER:
+        return paper_settings(), f"defaults {PAPER}"
+    values = entries(algorithm(algo).name).get(MEASURED, {})
+    return (_copy(values), f"defaults {algo}") if values else ({}, "")
+
+
+def preset_for(env: str, algo: str) -> tuple[dict[str, Any], str]:
+    """The preset settings for ``env`` and ``algo`` and the label of the most specific entry
+    they come from ('' and {}: none)."""
+    table = entries(algorithm(algo).name)
+    fam = family(env)
+    keys = [k for k in ((PIXEL,) if fam.pixel else ()) + (fam.name, env) if k in table]
+    if not keys:
+        return {}, ""
+    values = paper_settings()
+    for key in keys:
+        values.update(_copy(table[key]))
+    top = keys[-1] if keys[-1] != PIXEL else fam.name
+    return values, f"preset {top}/{algo}"
+
+
+def unknown_keys(algo: str) -> list[str]:
+    """Keys of ``algo``'s file that name neither an entry kind, a family nor an env a family
+    claims (a misspelt env id would never be used)."""
+    out = []
+    for key in entries(algo):
+        if key in (MEASURED, PIXEL) or key in FAMILIES:
+            continue
+        try:
+            check_spec(key)
+        except Exception:  # noqa: BLE001 - a UserError for an unknown spec, or its import
+            out.append(key)
+    return out

@@ -1,0 +1,52 @@
+"""The benchmark scripts' own logic: what would make a printed figure wrong whatever the
+machine's speed (the speeds themselves are the scripts' to print, not a test's to judge)."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import subprocess
+import sys
+
+import pytest
+
+from tests.helpers import ROOT
+
+
+def script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_bench_worker_reads_the_frames_per_agent_step_and_times_the_emulator_below():
+    probe = script("bench_worker").probe
+    assert probe("CartPole-v1", {}, steps=10) == (1, None)
+    if importlib.util.find_spec("ale_py") is None:
+        pytest.skip("ale_py is not installed (pip install -e '.[all]')")
+    skip, emulator = probe("PongNoFrameskip-v4", {}, steps=50)
+    assert skip == 4 and emulator is not None and emulator > 0
+    assert probe("PongNoFrameskip-v4", {"frame_skip": 2}, steps=10)[0] == 2
+
+
+def test_bench_worker_splits_a_workers_payload_into_env_and_model():
+    out = subprocess.run([sys.executable, "scripts/bench_worker.py", "--env", "CartPole-v1",
+                          "--rollouts", "3"], capture_output=True, text=True, cwd=ROOT,
+                         timeout=120, check=True).stdout
+    env = float(re.search(r"env \(vector env steps\): +([\d.]+) ms", out)[1])
+    model = float(re.search(r"model \(acting and gradient\): +([\d.]+) ms", out)[1])
+    whole = float(re.search(r"whole payload: +([\d.]+) ms", out)[1])
+    assert env > 0 and model > 0
+    # medians of per-payload figures: the parts add up to the whole within their spread
+    assert 0.5 * whole <= env + model <= 2.0 * whole
+    assert "frames/s" not in out  # CartPole skips no frames: agent steps are the only rate
+
+
+def test_bench_worker_refuses_an_unknown_env_in_one_line():
+    proc = subprocess.run([sys.executable, "scripts/bench_worker.py", "--env", "Nope-v0"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: unknown env 'Nope-v0'")
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

@@ -1,0 +1,111 @@
+"""Every `launch` and `a3c` command in the README's examples parses with today's CLI, and
+its settings validate, so the README cannot drift from the CLI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shlex
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from a3c.app import cli
+from a3c.config.algorithms import ALGORITHMS
+from a3c.config.schema import WorkerOptions
+from a3c.config.settings import options, settings_of
+from envs import make_vec_env, one_per_process
+from tests.helpers import ROOT, free_port, readme_files
+
+
+def readme_commands() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    commands = []
+    for block in re.findall(r"```bash\n(.*?)```", text, re.S):
+        block = block.replace("\\\n", " ")
+        for line in block.splitlines():
+            for part in line.split("&&"):
+                part = re.sub(r"<[^>]*>", "placeholder", part)  # runs/<the qlearn run>
+                words = shlex.split(part, comments=True)
+                if words and words[0] in ("launch", "a3c"):
+                    commands.append(" ".join(shlex.quote(w) for w in words))
+    return commands
+
+
+COMMANDS = readme_commands()
+
+
+def test_the_readme_has_examples_to_check():
+    assert len(COMMANDS) >= 15
+    assert "launch --workers 2" in COMMANDS  # the quick start
+
+
+def parse(words: list[str]) -> argparse.Namespace:
+    if words[0] == "launch":
+        return cli.launch_parser(words[1:]).parse_args(words[1:])
+    return cli.build_parser(words[1:]).parse_args(words[1:])
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_readme_command_parses_and_validates(command):
+    words = shlex.split(command)
+    ns = parse(words)  # argparse exits (fails the test) on an unknown flag or bad choice
+    sub = words[0] if words[0] == "launch" else ns.command
+    if sub in ("launch", "learner", "config") and not getattr(ns, "resume", None) \
+            and not getattr(ns, "config", None):
+        r = cli.resolved(ns)  # settings validate (and belong to the algorithm's groups)
+        assert r.cfg.algo in ALGORITHMS
+    elif sub == "worker":
+        options(WorkerOptions, {k: v for k, v in vars(ns).items()
+                                if k in settings_of(WorkerOptions)})
+
+
+def readme_command_with(needle: str) -> list[str]:
+    matches = [c for c in COMMANDS if needle in c]
+    assert matches, f"no README command mentions {needle}"
+    return shlex.split(matches[0])
+
+
+@pytest.mark.slow
+def test_readme_custom_env_example_learns_as_the_readme_says(tmp_path):
+    """The README's corridor.py, saved as a reader would, trains with the README's command
+    (from the folder holding the file) until its stop rule says solved."""
+    (tmp_path / "corridor.py").write_text(readme_files()["corridor.py"])
+    words = readme_command_with("corridor:Corridor")
+    assert words[0] == "launch"
+    run_dir = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "a3c.app.cli", *words, "--plain", "--run-dir", str(run_dir),
+         "--bind", f"tcp://127.0.0.1:{free_port()}", "--total-steps", "500000"],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["solved"], summary
+
+
+def test_readme_retro_wrappers_example_builds_airstriker(tmp_path, monkeypatch):
+    """The README's my_retro.py composes the project's retro wrappers around a stable-retro
+    game; with the Airstriker ROM (shipped) and the README's kwargs it builds as a vector env
+    of one process per copy, and steps with Discrete actions and 84x84 frames."""
+    pytest.importorskip("stable_retro", reason="the retro extra is not installed")
+    (tmp_path / "my_retro.py").write_text(readme_files()["my_retro.py"])
+    monkeypatch.syspath_prepend(str(tmp_path))
+    words = readme_command_with("my_retro:make")
+    kwargs = json.loads(words[words.index("--env-kwargs") + 1])
+    assert one_per_process("my_retro:make", kwargs)
+    venv = make_vec_env("my_retro:make", 2, kwargs)
+    try:
+        assert venv.single_observation_space.shape == (1, 84, 84)
+        assert venv.single_action_space.n == len(kwargs["combos"])
+        obs, _ = venv.reset(seed=0)
+        assert obs.shape == (2, 1, 84, 84) and obs.dtype == np.uint8
+        for _ in range(5):
+            obs, reward, *_ = venv.step(np.array([1, 2]))
+        assert np.isfinite(reward).all() and obs.std() > 0
+    finally:
+        venv.close()

@@ -1,0 +1,17 @@
+"""Learning tier: seeded, budgeted training runs with honest thresholds (minutes); marked
+learning and slow, so `make test-fast` leaves them out."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).parent
+
+
+def pytest_collection_modifyitems(items):
+    # the hook sees every collected test: mark this folder's
+    for item in (i for i in items if HERE in i.path.parents):
+        item.add_marker(pytest.mark.learning)
+        item.add_marker(pytest.mark.slow)

@@ -1,0 +1,84 @@
+"""Every algorithm learns on the one transport (2 workers, real processes, seeded budgets).
+
+The budgets are several times what these runs typically need (see the figures in each test);
+asynchrony means a seed does not fix the interleaving, so they leave room for it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tests.helpers import cli, free_port
+
+pytestmark = pytest.mark.slow
+
+
+def launch(tmp_path: Path, *args: str) -> dict:
+    run_dir = tmp_path / "run"
+    proc = cli("launch", "--workers", "2", "--plain", "--run-dir", str(run_dir), "--bind",
+               f"tcp://127.0.0.1:{free_port()}", *args, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("algo,budget", [
+    ("a2c", 1_000_000),  # about 150k steps, 3 s
+    ("ppo", 300_000),  # about 30k steps, 5 s
+    ("dqn", 200_000),  # about 20k steps, 8 s
+])
+def test_cartpole_reaches_195(tmp_path, algo, budget):
+    s = launch(tmp_path, "--algo", algo, "--seed", "11", "--target-return", "195",
+               "--total-steps", str(budget))
+    assert s["solved"] and s["return_window"] >= 195, s
+    assert s["algo"] == algo and s["env_steps"] <= budget + 10_000
+
+
+@pytest.mark.parametrize("algo,budget", [
+    ("impala", 1_000_000),  # 110k-162k steps over seeds 1-5
+    ("pg", 1_000_000),  # 35k-173k steps over seeds 21-36
+])
+def test_launch_with_two_workers_solves_cartpole(tmp_path, algo, budget):
+    """`launch --workers 2 --algo X` as a user types it: CartPole-v1's own 475 threshold."""
+    s = launch(tmp_path, "--algo", algo, "--seed", "12", "--eval-episodes", "5")
+    assert s["solved"] and s["return_window"] >= 475 and s["env_steps"] <= budget, s
+    assert s["algo"] == algo and s["eval_episodes"] == 5
+
+
+def test_qlearn_solves_slippery_frozenlake_greedily(tmp_path):
+    s = launch(tmp_path, "--algo", "qlearn", "--env", "FrozenLake-v1", "--seed", "5",
+               "--target-return", "none", "--eval-episodes", "1000")
+    assert s["eval_episodes"] == 1000
+    assert s["eval_return_mean"] >= 0.7, s  # the greedy success rate over 1000 episodes
+    proc = cli("eval", "--checkpoint", str(tmp_path / "run"), "--episodes", "100",
+               "--show-table", check=True)
+    assert "greedy policy" in proc.stdout and "G" in proc.stdout
+
+
+@pytest.mark.parametrize("algo,budget", [
+    ("ppo", 150_000),  # -200 in 53k-61k env steps (seeds 1-2), 12-13 s
+    ("a3c", 1_500_000),  # -200 in 600k-740k env steps (seeds 1-3), 14-17 s
+])
+def test_pendulum_continuous_torque_reaches_minus_250(tmp_path, algo, budget):
+    """A Gaussian policy on a Box action space (the presets for Pendulum-v1)."""
+    s = launch(tmp_path, "--env", "Pendulum-v1", "--algo", algo, "--seed", "5",
+               "--target-return", "-250", "--total-steps", str(budget),
+               "--eval-episodes", "10")
+    assert s["solved"] and s["return_window"] >= -250, s
+    assert s["env_steps"] <= budget + 40_000
+    assert s["eval_return_mean"] > -600, s  # random torques: about -1200
+
+
+@pytest.mark.parametrize("env,target", [
+    ("tests.multi_env:MultiTarget", 15.2),  # solved in about 53k env steps; random: 5.3
+    ("tests.multi_env:CopyBits", 7.6),  # about 107k; random: 4
+])
+def test_multi_discrete_and_multi_binary_actions_are_learned(tmp_path, env, target):
+    s = launch(tmp_path, "--env", env, "--algo", "a3c", "--defaults", "a3c-paper",
+               "--optimizer", "adam", "--lr", "1e-3", "--gamma", "0.9", "--seed", "3",
+               "--target-return", str(target), "--total-steps", "600000", "--eval-episodes",
+               "10")
+    assert s["solved"] and s["return_window"] >= target, s
+    assert s["eval_return_mean"] >= target - 1.5, s

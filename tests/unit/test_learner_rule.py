@@ -1,0 +1,150 @@
+"""The A3C update rule: a known gradient gives the expected parameters; staleness is bounded,
+in every rule by the one helper."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from a3c.nn.models import actor_critic, build_model
+from a3c.wire.protocol import Message
+from envs import EnvInfo
+from learner.a3c import A3CRule
+from learner.base import clip_grad_norm
+from learner.optim import Adam, SharedRMSProp
+from tests.helpers import config, load_rule_class
+
+OBS = gym.spaces.Box(-1, 1, (4,), np.float32)
+ACT = gym.spaces.Discrete(2)
+
+
+def make_rule(**cfg) -> A3CRule:
+    torch.manual_seed(0)
+    c = config(hidden=[8], **cfg)
+    return A3CRule(actor_critic(OBS, ACT, hidden=[8], lstm=False, lstm_size=1), c,
+                   EnvInfo(OBS, ACT, None, None))
+
+
+def test_rmsprop_step_matches_the_paper_formula():
+    rule = make_rule(optimizer="rmsprop", lr=0.01, rms_alpha=0.9, rms_eps=0.1,
+                     lr_anneal=False, max_grad_norm=0)
+    rng = np.random.default_rng(0)
+    theta = rule.params().astype(np.float64).copy()
+    g_avg = np.zeros_like(theta)
+    for step in range(3):
+        grad = rng.normal(size=rule.numel).astype(np.float32)
+        result = rule.apply(grad, rule.version, progress=0.0)
+        assert result.applied and rule.version == step + 1
+        g_avg = 0.9 * g_avg + 0.1 * grad.astype(np.float64) ** 2
+        theta = theta - 0.01 * grad / np.sqrt(g_avg + 0.1)
+        np.testing.assert_allclose(rule.params(), theta, rtol=1e-5, atol=1e-6)
+    # the model's own parameters moved with the flat buffer
+    flat_model = torch.cat([p.detach().reshape(-1) for p in rule.model.parameters()]).numpy()
+    np.testing.assert_array_equal(flat_model, rule.params())
+
+
+def test_adam_matches_torch_adam():
+    rng = np.random.default_rng(1)
+    x = torch.tensor(rng.normal(size=50), dtype=torch.float32)
+    ref = x.clone().requires_grad_(True)
+    torch_adam = torch.optim.Adam([ref], lr=0.003, eps=1e-5)
+    ours = Adam(50, eps=1e-5)
+    for _ in range(5):
+        g = torch.tensor(rng.normal(size=50), dtype=torch.float32)
+        ref.grad = g.clone()
+        torch_adam.step()
+        ours.step(x, g, 0.003)
+    torch.testing.assert_close(x, ref.detach(), rtol=1e-5, atol=1e-7)
+
+
+def test_rmsprop_with_eps_outside_matches_torch_rmsprop():
+    """--no-rms-eps-inside: d / (sqrt(g) + eps), torch.optim.RMSprop's form. Gradients as
+    small as a CNN's on Pong (1e-4 per weight) then take steps near lr; eps 1e-5 inside the
+    square root floors the denominator at 3.2e-3 and shrinks those steps many times over."""
+    rng = np.random.default_rng(2)
+    x0 = torch.tensor(rng.normal(size=50), dtype=torch.float32)
+    ref = x0.clone().requires_grad_(True)
+    torch_rms = torch.optim.RMSprop([ref], lr=7e-4, alpha=0.99, eps=1e-5)
+    outside = SharedRMSProp(50, 0.99, 1e-5, eps_inside=False)
+    inside = SharedRMSProp(50, 0.99, 1e-5, eps_inside=True)
+    x, y = x0.clone(), x0.clone()
+    for _ in range(5):
+        g = torch.tensor(rng.normal(size=50) * 1e-4, dtype=torch.float32)
+        ref.grad = g.clone()
+        torch_rms.step()
+        outside.step(x, g, 7e-4)
+        inside.step(y, g, 7e-4)
+    torch.testing.assert_close(x, ref.detach(), rtol=1e-5, atol=1e-7)
+    assert (x - x0).abs().sum() > 10 * (y - x0).abs().sum()
+
+
+def test_lr_anneals_linearly_to_zero():
+    rule = make_rule(lr=0.5, lr_anneal=True, max_grad_norm=0)
+    assert rule.learning_rate(0.0) == 0.5
+    assert rule.learning_rate(0.5) == pytest.approx(0.25)
+    assert rule.learning_rate(1.5) == 0.0
+    before = rule.params().copy()
+    assert rule.apply(np.ones(rule.numel, np.float32), 0, progress=1.0).applied
+    np.testing.assert_array_equal(rule.params(), before)  # lr 0: no move, but a new version
+    assert rule.version == 1
+
+
+def test_stale_and_future_gradients_are_dropped_without_touching_the_model():
+    rule = make_rule(max_staleness=2)
+    grad = np.ones(rule.numel, np.float32)
+    for _ in range(3):
+        assert rule.apply(grad, rule.version, 0.0).applied
+    before = rule.params().copy()
+    stale = rule.apply(grad, 0, 0.0)  # 3 versions old
+    assert not stale.applied and stale.reason == "stale" and stale.staleness == 3
+    future = rule.apply(grad, rule.version + 1, 0.0)
+    assert not future.applied and future.reason == "future"
+    np.testing.assert_array_equal(rule.params(), before)
+    assert rule.apply(grad, rule.version - 2, 0.0).applied  # at the bound: accepted
+
+
+def test_clip_grad_norm_scales_to_the_bound():
+    g = torch.full((4,), 3.0)  # norm 6
+    assert clip_grad_norm(g, 1.5) == pytest.approx(6.0)
+    assert float(torch.linalg.vector_norm(g)) == pytest.approx(1.5, rel=1e-5)
+    h = torch.full((4,), 0.1)
+    clip_grad_norm(h, 1.5)
+    torch.testing.assert_close(h, torch.full((4,), 0.1))
+
+
+def test_state_round_trip_restores_optimizer_statistics():
+    a = make_rule(optimizer="rmsprop")
+    for _ in range(2):
+        a.apply(np.full(a.numel, 0.5, np.float32), a.version, 0.0)
+    b = make_rule(optimizer="rmsprop")
+    b.load_state_dict(a.state_dict())
+    g = np.random.default_rng(2).normal(size=a.numel).astype(np.float32)
+    a.apply(g, a.version, 0.1)
+    b.apply(g, b.version, 0.1)
+    np.testing.assert_array_equal(a.params(), b.params())
+    assert isinstance(b.optimizer, SharedRMSProp) and b.version == a.version == 3
+
+
+@pytest.mark.parametrize("algo,flat,bound", [
+    ("a3c", {"max_staleness": 2}, 2),
+    ("a2c", {}, 0),  # a barrier takes gradients of the current version only
+    ("impala", {"max_staleness": 3}, 3),
+    ("ppo", {}, 0),  # synchronous: the current version only
+    ("ppo", {"asynchronous": True, "max_policy_lag": 1}, 1),
+])
+def test_every_rule_drops_payloads_by_one_staleness_bound(algo, flat, bound):
+    """The payload kinds differ, but each rule drops what is older than its bound (or newer
+    than its version) the same way, and counts what it dropped."""
+    cfg = config(algo=algo, hidden=[8], **flat)
+    rule = load_rule_class(algo)(build_model(cfg, OBS, ACT), cfg, EnvInfo(OBS, ACT, None, None))
+    rule.version = 5
+    assert rule.staleness(5 - bound, bound) == (bound, "")
+    assert rule.staleness(4 - bound, bound) == (bound + 1, "stale")
+    assert rule.staleness(6, bound) == (-1, "future")
+    for version, lag in ((4 - bound, bound + 1), (6, -1)):
+        grad = {"grad": np.zeros(rule.numel, np.float32)}  # a rollout rule never reads it
+        out = rule.submit(b"w", Message("gradients", version=version, tensors=grad), 0.0,
+                          {b"w"})
+        assert (out.dropped, out.release, out.staleness, out.updates) == (1, [b"w"], [lag], 0)

@@ -1,0 +1,151 @@
+"""The learner's socket loop over a real loopback socket, driven by a hand-made worker."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from a3c.wire import protocol as P
+from a3c.wire.protocol import Message
+from learner.a3c import A2CRule
+from tests.helpers import FakeWorker, grad_msg, serving
+from workers.worker import Session
+
+
+def test_welcome_carries_config_and_parameters_and_sync_makes_them_equal(server, worker):
+    welcome = worker.hello()
+    assert welcome.kind == P.WELCOME and welcome.run_id == "run-1" and welcome.version == 0
+    assert welcome.body["config"]["env"] == "CartPole-v1"
+    session = Session(welcome)
+    try:
+        np.testing.assert_array_equal(session.flat.numpy(), server.rule.params())
+        # one real gradient: the learner steps, replies with new parameters, the worker syncs
+        tensors, losses, steps = session.agent.produce(None)
+        before = server.rule.params().copy()
+        worker.send(Message(P.GRADIENTS, run_id="run-1", version=0, tensors=tensors,
+                            body=P.Stats(steps=steps, losses=losses).to_body()))
+        reply = worker.recv()
+        assert reply.kind == P.PARAMS and reply.version == 1 and reply.seq == worker.seq
+        assert not np.array_equal(server.rule.params(), before)
+        session.load(reply)
+        np.testing.assert_array_equal(session.flat.numpy(), server.rule.params())
+        assert server.counters.env_steps == steps and server.counters.updates == 1
+    finally:
+        session.close()
+
+
+def test_bad_messages_get_error_replies_counters_and_never_touch_the_model(server, worker):
+    n = server.rule.numel
+    worker.send(grad_msg(run_id="", tensors={"grad": np.zeros(n, np.float32)}))
+    assert worker.recv().body["reason"] == "unknown_worker"  # never welcomed
+    worker.hello()
+    params, version = server.rule.params().copy(), server.rule.version
+    bad = [
+        (grad_msg(run_id="other", tensors={"grad": np.zeros(n, np.float32)}), "run_id"),
+        (grad_msg(tensors={"grad": np.zeros(n + 1, np.float32)}), "shape"),
+        # float16 and bfloat16 gradients are --wire-dtype formats (decoded to float32)
+        (grad_msg(tensors={"grad": np.zeros(n, np.int32)}), "dtype"),
+        (grad_msg(tensors={"grad": np.zeros(n, np.float64)}), "dtype"),
+        (grad_msg(tensors={"grad": np.full(n, np.nan, np.float32)}), "nonfinite"),
+        (grad_msg(tensors={"grad": np.zeros(n, np.float32), "x": np.zeros(1)}), "shape"),
+        (grad_msg(tensors={"grad": np.zeros(n, np.float32)}, body={"steps": -5}), "body"),
+        (grad_msg(kind=P.PARAMS, tensors={}), "unexpected"),
+        (Message(P.STATS, run_id="run-1", body={"episodes": [[1.0]]}), "body"),
+    ]
+    for msg, want in bad:
+        worker.send(msg)
+        reply = worker.recv()
+        assert reply.kind == P.ERROR and reply.body["reason"] == want, (want, reply.body)
+    worker.send_frames([b"\x00random bytes"])
+    assert worker.recv().body["reason"] == "msgpack"
+    worker.send_frames([msgpack_header_with_version(99)])
+    assert worker.recv().body["reason"] == "version"
+    np.testing.assert_array_equal(server.rule.params(), params)
+    assert server.rule.version == version
+    counts = dict(server.counters.rejected)
+    assert counts == {"unknown_worker": 1, "run_id": 1, "shape": 2, "dtype": 2, "nonfinite": 1,
+                      "body": 2, "unexpected": 1, "msgpack": 1, "version": 1}
+
+
+def msgpack_header_with_version(v: int) -> bytes:
+    import msgpack
+
+    return msgpack.packb({"p": v, "k": "hello", "r": "", "w": "", "s": 0, "v": 0, "b": {},
+                          "t": []})
+
+
+def test_wrong_model_signature_is_refused(server, worker):
+    reply = worker.hello(signature="0000000000000000")
+    assert reply.kind == P.ERROR and reply.body["reason"] == "signature"
+    assert len(server.roster) == 0
+
+
+def test_episodes_drive_the_stop_rule(server, worker):
+    worker.hello()
+    server.stop.target = 10.0
+    server.stop.cfg.target_window = 3
+    # CartPole: a return is its length (reward 1 per step)
+    worker.send(Message(P.STATS, run_id="run-1", body={"episodes": [[12.0, 12], [9.0, 9]]}))
+    time.sleep(0.3)
+    assert server.stop.reason is None  # only 2 of 3 episodes
+    worker.send(Message(P.STATS, run_id="run-1", body={"episodes": [[11.0, 11]]}))
+    deadline = time.time() + 5
+    while server.stop.reason is None and time.time() < deadline:
+        time.sleep(0.05)
+    assert server.stop.reason == "target" and server.counters.episodes == 3
+
+
+def test_a_worker_of_this_run_is_taken_back_without_hello(server, worker):
+    """After a learner restart (or being forgotten) a worker's payload carrying this run's id
+    is judged by the staleness rules: here it claims a version the learner never reached."""
+    n = server.rule.numel
+    worker.send(grad_msg(version=5, tensors={"grad": np.ones(n, np.float32)},
+                         body=P.Stats(steps=7).to_body()))
+    reply = worker.recv()
+    assert reply.kind == P.PARAMS and reply.version == 0  # dropped as from the future
+    assert server.counters.dropped_stale == 1 and server.counters.env_steps == 7
+    assert [e.name for _, e in server.roster.entries()] == ["w-test"]
+    worker.send(grad_msg(version=0, tensors={"grad": np.ones(n, np.float32)}))
+    assert worker.recv().version == 1
+
+
+def test_hellos_beyond_max_workers_are_refused(server):
+    server.roster.max_workers = 2
+    clients = [FakeWorker(server.reporter.endpoint, f"w{i}") for i in range(3)]
+    try:
+        kinds = [c.hello().kind for c in clients]
+        assert kinds == [P.WELCOME, P.WELCOME, P.ERROR]
+        assert server.counters.rejected["full"] == 1 and len(server.roster) == 2
+    finally:
+        for c in clients:
+            c.close()
+
+
+def test_a_payload_held_at_a_synchronous_step_does_not_end_the_run(tmp_path, port):
+    """A2C: the first worker's gradient brings the env steps past the budget, but it waits
+    for the second one's; the run must not stop on the held payload (whether it did would
+    depend on when the learner's periodic check fell), only on the step taken with both."""
+    srv = next(gen := serving(tmp_path, port, A2CRule, algo="a2c", total_steps=5,
+                              sync_timeout=5.0))
+    clients = [FakeWorker(srv.reporter.endpoint, f"w{i}") for i in range(2)]
+    try:
+        for c in clients:
+            c.hello()
+        n = srv.rule.numel
+        clients[0].send(grad_msg(tensors={"grad": np.ones(n, np.float32)},
+                                 body=P.Stats(steps=8).to_body()))
+        time.sleep(4 * 0.25 + 0.5)  # several periodic ticks of the learner
+        assert srv.counters.env_steps == 8 and srv.counters.updates == 0
+        assert srv.stop.reason is None
+        clients[1].send(grad_msg(tensors={"grad": np.ones(n, np.float32)},
+                                 body=P.Stats(steps=8).to_body()))
+        assert clients[0].recv().version == 1 and clients[1].recv().version == 1
+        deadline = time.time() + 5
+        while srv.stop.reason is None and time.time() < deadline:
+            time.sleep(0.05)
+        assert srv.stop.reason == "total_steps" and srv.counters.updates == 1
+    finally:
+        for c in clients:
+            c.close()
+        next(gen, None)
