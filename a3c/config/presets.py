@@ -51,10 +51,11 @@ def check_entry(algo: str, key: str, values: Any, where: str) -> None:
 
 @functools.cache
 def entries(algo: str) -> dict[str, dict[str, Any]]:
-    """The entries of ``algo``'s file by key (checked; {} where the file does not exist)."""
+    """The entries of ``algo``'s file by key (checked). Every algorithm has a file (an empty
+    one holds no presets): a missing one is an installation without its package data."""
     path = FOLDER / f"{algo}.yaml"
     if not path.is_file():
-        return {}
+        raise FileNotFoundError(f"{path}: the presets of {algo!r} are not installed")
     data = yaml.safe_load(path.read_text()) or {}
     if not isinstance(data, dict):
         raise ValueError(f"{path}: must map env ids and families to settings")

@@ -15,11 +15,10 @@ runs/<name>/
 from __future__ import annotations
 
 import fcntl
-import socket
-
 import json
 import os
 import re
+import socket
 import tempfile
 import time
 from pathlib import Path

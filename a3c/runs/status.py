@@ -5,11 +5,11 @@ Plain lines are ``key=value`` pairs separated by spaces, so logs stay machine-pa
 
 from __future__ import annotations
 
+from typing import Any
+
 from rich.console import Group
 from rich.progress_bar import ProgressBar
 from rich.table import Table
-
-from typing import Any
 
 
 def _fmt(v: Any, digits: int = 1) -> str:
