@@ -7,9 +7,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import math
 import signal
-import statistics
 import threading
 import time
 from pathlib import Path
@@ -28,7 +26,7 @@ from a3c.nn.models import build_model, configure_torch, signature_extra
 from a3c.nn.params import model_signature
 from a3c.runs.checkpoint import has_checkpoints
 from a3c.runs.folder import RunDir, RunLock, atomic_write, default_run_dir, trim_rows
-from a3c.runs.metrics import MetricsLogger, columns
+from a3c.runs.metrics import MetricsLogger, columns, mean_std
 from a3c.runs.tracking import WandbTracker
 from a3c.wire.keys import server_keys, start_authenticator
 from a3c.wire.protocol import Episode, success_rate
@@ -213,8 +211,8 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         "env_steps": c.env_steps, "updates": c.updates, "episodes": c.episodes,
         "wall_s": round(c.train_wall_s, 3), "process_wall_s": round(time.monotonic() - t0, 3),
         "target_return": run.stop.target, "return_window": run.stop.window(),
-        "eval_return_mean": _mean(returns) if returns else None,
-        "eval_return_std": _std(returns) if returns else None,
+        "eval_return_mean": mean_std(returns)[0] if returns else None,
+        "eval_return_std": mean_std(returns)[1] if returns else None,
         "eval_episodes": len(returns),
         "eval_success_rate": success_rate(played),
         "eval_greedy": cfg.stop.eval_greedy or run.rule.model.greedy_only,
@@ -280,8 +278,9 @@ def _final_evaluation(run: LearnerRun, server: LearnerServer) -> list[Episode]:
     played = ev.episodes()
     returns = [ep.ret for ep in played]
     rate = success_rate(played)
+    mean, std = mean_std(returns)
     log(f"evaluation over {len(returns)} episodes in {time.monotonic() - t0:.1f}s: "
-        f"{_mean(returns):.2f} +/- {_std(returns):.2f}"
+        f"{mean:.2f} +/- {std:.2f}"
         + ("" if rate is None else f", success in {rate:.0%}"))
     return played
 
@@ -310,10 +309,4 @@ def _install_signal_handlers(server: LearnerServer) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
-def _mean(xs: list[float]) -> float:
-    return statistics.fmean(xs) if xs else math.nan
-
-
-def _std(xs: list[float]) -> float:
-    return statistics.pstdev(xs) if len(xs) > 1 else 0.0
 

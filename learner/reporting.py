@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import socket
-import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -13,7 +12,7 @@ from typing import Any
 
 from a3c.config.algorithms import algorithm
 from a3c.runs.folder import process_start, write_json
-from a3c.runs.metrics import REJECT_COUNTERS, MetricsLogger, columns
+from a3c.runs.metrics import REJECT_COUNTERS, MetricsLogger, columns, mean_std
 from a3c.runs.status import plain_line
 from a3c.wire.protocol import Episode, success_rate
 from learner.base import Outcome
@@ -88,7 +87,7 @@ class Reporter:
         returns = ev.returns()
         self.interval.evaluation = {
             "eval/mean_return": _mean(returns),
-            "eval/std_return": statistics.pstdev(returns) if len(returns) > 1 else None,
+            "eval/std_return": mean_std(returns)[1] if len(returns) > 1 else None,
             "eval/episodes": float(len(returns)),
             "eval/success_rate": success_rate(ev.episodes())}
         self.write_metrics(time.monotonic())
@@ -99,9 +98,9 @@ class Reporter:
         returns = ev.returns()
         if not returns:
             return f"no episodes came back (version {ev.version})"
-        std = statistics.pstdev(returns) if len(returns) > 1 else 0.0
+        mean, std = mean_std(returns)
         rate = success_rate(ev.episodes())
-        return (f"{statistics.fmean(returns):.2f} +/- {std:.2f} over {len(returns)} episodes"
+        return (f"{mean:.2f} +/- {std:.2f} over {len(returns)} episodes"
                 + ("" if rate is None else f", success in {rate:.0%}")
                 + f" (version {ev.version}, {ev.env_steps:,} env steps, "
                 f"{time.monotonic() - ev.started:.1f}s)")

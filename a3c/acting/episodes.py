@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import statistics
 from collections.abc import Callable
 from typing import Any
 
@@ -14,6 +13,7 @@ from a3c.config.settings import from_dict
 from a3c.errors import UserError
 from a3c.nn.models import Model, QTable, build_model
 from a3c.runs.checkpoint import load_checkpoint
+from a3c.runs.metrics import mean_std
 from a3c.wire.protocol import Episode, success_rate
 from envs import env_info, make_env, make_vec_env, one_per_process
 
@@ -117,8 +117,7 @@ def evaluate_checkpoint(path: str, episodes: int, *, seed: int, env: str | None 
         table = table_report(model.table.detach().numpy(), spec, cfg.env_kwargs)
     return {"checkpoint": str(file), "env": spec, "algo": cfg.algo, "episodes": len(returns),
             "table": table,
-            "mean": statistics.fmean(returns),
-            "std": statistics.pstdev(returns) if len(returns) > 1 else 0.0,
+            "mean": mean_std(returns)[0], "std": mean_std(returns)[1],
             "min": min(returns), "max": max(returns), "greedy": greedy,
             "success_rate": success_rate(played)}
 

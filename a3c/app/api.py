@@ -18,7 +18,6 @@ multiprocessing's spawn does: the script's top level must then be guarded by ``i
 from __future__ import annotations
 
 import contextlib
-import difflib
 import io
 import signal
 import sys
@@ -33,7 +32,7 @@ import numpy as np
 from a3c.app.launcher import Launcher
 from a3c.config.resolve import file_settings, resolve
 from a3c.config.schema import LaunchOptions, LearnerOptions, TrainConfig
-from a3c.config.settings import load_yaml, settings_of
+from a3c.config.settings import did_you_mean, load_yaml, settings_of
 from a3c.errors import UserError
 from a3c.runs.folder import read_json
 from envs import env_info, make_env
@@ -153,10 +152,9 @@ def _check_names(settings: dict[str, Any]) -> None:
     known = {n for cls in (TrainConfig, LearnerOptions, LaunchOptions) for n in settings_of(cls)}
     for name in settings:
         if name not in known:
-            close = difflib.get_close_matches(name, known, n=1)
-            hint = f" (did you mean {close[0]}?)" if close else ""
-            raise UserError(f"train() got an unknown setting {name!r}{hint}; the settings are "
-                            "those of `a3c config`, by their flat names")
+            raise UserError(f"train() got an unknown setting {name!r}"
+                            f"{did_you_mean(name, known)}; the settings are those of "
+                            "`a3c config`, by their flat names")
 
 
 def _signal_handlers() -> dict[int, Any]:

@@ -33,8 +33,8 @@ from a3c.config.schema import (
     TrainConfig,
     WorkerOptions,
 )
-from a3c.config.settings import Setting, load_yaml, options, settings_of
-from a3c.errors import UserError
+from a3c.config.settings import SB3_NAMES, Setting, flag, load_yaml, options, settings_of
+from a3c.errors import UserError, closest
 from a3c.wire.keys import generate
 from envs import FAMILIES
 
@@ -50,7 +50,33 @@ class Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
+        if message.startswith("unrecognized arguments:"):
+            message += self.suggestion(message.split(":", 1)[1].split())
         self.exit(2, f"error: {message}; see {self.prog} --help\n")
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
+        self.seen = list(sys.argv[1:] if args is None else args)  # for error()'s suggestion
+        return super().parse_known_args(args, namespace)
+
+    def suggestion(self, words: list[str]) -> str:
+        """' (did you mean --epochs?)' for the first unknown flag near a flag of the command
+        given (every flag: the groups --help hides are flags too); stable-baselines3's names
+        (``--learning-rate``) point to ours."""
+        parser: argparse.ArgumentParser = self
+        for action in self._actions:  # the subcommand given, if any
+            if isinstance(action, argparse._SubParsersAction):
+                given = [w for w in getattr(self, "seen", []) if w in action.choices]
+                parser = action.choices[given[0]] if given else self
+        flags: set[str] = {s for a in parser._actions for s in a.option_strings
+                           if s.startswith("--")}
+        for word in (w.split("=", 1)[0] for w in words if w.startswith("--")):
+            sb3 = SB3_NAMES.get(word[2:].replace("-", "_"))
+            if sb3 is not None and flag(sb3) in flags:
+                return f" (did you mean {flag(sb3)}, stable-baselines3's {word[2:]}?)"
+            close = closest(word, flags)
+            if close:
+                return f" (did you mean {close}?)"
+        return ""
 
 
 def version() -> str:

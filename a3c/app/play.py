@@ -124,13 +124,7 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
         kwargs["render_mode"] = "rgb_array"
     if render != "human":  # frames drawn off-screen: no display, no SDL complaint about one
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    try:
-        e = make_env(spec, training=False, **kwargs)
-    except UserError:
-        raise
-    except Exception as ex:  # an env that cannot render this way
-        raise UserError(f"cannot make {spec} with render_mode={kwargs.get('render_mode')}: "
-                        f"{ex}") from None
+    e = _make_rendering(spec, kwargs, "render_mode" in cfg.env_kwargs)
     writer = VideoWriter(video, fps) if video else None
     greedy = greedy or model.greedy_only
     out: list[Episode] = []
@@ -171,10 +165,32 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
     return out
 
 
+def _make_rendering(spec: str, kwargs: dict[str, Any], given: bool) -> Any:
+    """The env to play, made with the render_mode play asked for. A user's constructor that
+    takes no ``render_mode`` (gymnasium's convention, not every env's) is made without it: its
+    ``render()`` is then asked for frames as it is, and says in one line where it gives none."""
+    try:
+        return make_env(spec, training=False, **kwargs)
+    except UserError as ex:
+        mode = kwargs.get("render_mode")
+        if given or mode is None or "render_mode" not in str(ex):
+            raise
+        plain = {k: v for k, v in kwargs.items() if k != "render_mode"}
+        e = make_env(spec, training=False, **plain)
+        if getattr(e.unwrapped, "render_mode", None) is None:
+            e.unwrapped.render_mode = mode  # read by render() where it looks (gymnasium's)
+        return e
+    except Exception as ex:  # an env that cannot render this way
+        raise UserError(f"cannot make {spec} with render_mode={kwargs.get('render_mode')}: "
+                        f"{ex}") from None
+
+
 def _frame(env: Any) -> np.ndarray:
     frame = env.render()
     if frame is None:
-        raise UserError("this env renders no frames (render_mode=rgb_array gave nothing)")
+        raise UserError("this env renders no frames (its render() gave nothing with "
+                        "render_mode=rgb_array; a gymnasium env takes render_mode in its "
+                        "constructor and returns an RGB array from render())")
     return np.asarray(frame)
 
 

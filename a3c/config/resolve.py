@@ -27,6 +27,7 @@ from a3c.config.settings import (
     SETTINGS,
     check_value,
     coerce,
+    did_you_mean,
     flag,
     flat_values,
     flatten,
@@ -83,7 +84,8 @@ def file_settings(values: Mapping[str, Any], path: str) -> dict[str, Any]:
     known = {n for cls in (TrainConfig, LearnerOptions, LaunchOptions) for n in settings_of(cls)}
     unknown = sorted(set(values) - known)
     if unknown:
-        raise UserError(f"config file {path} has unknown settings: {', '.join(unknown)}")
+        named = ", ".join(f"{u}{did_you_mean(u, known)}" for u in unknown)
+        raise UserError(f"config file {path} has unknown settings: {named}")
     return dict(values)
 
 

@@ -22,7 +22,7 @@ import yaml
 
 from a3c.config.algorithms import algorithm
 from a3c.config.schema import ALWAYS, GROUPS, LearnerOptions, TrainConfig, WorkerOptions
-from a3c.errors import UserError
+from a3c.errors import UserError, closest
 from a3c.wire.transport import check_address, is_loopback
 
 T = TypeVar("T")
@@ -174,13 +174,32 @@ def check_value(s: Setting, value: Any) -> None:
         raise UserError(f"{s.flag} must be > {meta['exclusive_minimum']}, got {value!r}")
 
 
+# stable-baselines3's names for our settings, which its users type first
+SB3_NAMES = {"learning_rate": "lr", "ent_coef": "entropy_coef", "vf_coef": "value_coef",
+             "n_envs": "envs_per_worker", "n_steps": "t_max", "n_epochs": "epochs",
+             "clip_range": "clip_coef", "total_timesteps": "total_steps",
+             "learning_starts": "learning_starts", "target_update_interval": "target_update",
+             "exploration_final_eps": "eps_end", "exploration_fraction": "eps_fraction",
+             "normalize_advantage": "norm_adv", "use_sde": "state_dependent_std"}
+
+
+def did_you_mean(name: str, known: Iterable[str]) -> str:
+    """' (did you mean X?)' for a mistyped setting name, or ''."""
+    key = name.replace("-", "_")
+    known = set(known)
+    if key in SB3_NAMES and SB3_NAMES[key] in known:
+        return f" (did you mean {SB3_NAMES[key]}, stable-baselines3's {key}?)"
+    close = closest(key, known)
+    return f" (did you mean {close}?)" if close else ""
+
+
 def _coerced(cls: type, values: Mapping[str, Any]) -> dict[str, Any]:
     table = settings_of(cls)
     out: dict[str, Any] = {}
     for key, raw in values.items():
         name = key.replace("-", "_")
         if name not in table:
-            raise UserError(f"unknown setting {key!r}")
+            raise UserError(f"unknown setting {key!r}{did_you_mean(key, table)}")
         out[name] = coerce(table[name], raw)
         check_value(table[name], out[name])
     return out

@@ -17,6 +17,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from a3c.config.algorithms import Algorithm
 from a3c.wire.protocol import REASONS, Episode
 
@@ -53,6 +55,18 @@ SHARED = (
     "charts/success_rate",
     "eval/success_rate",
 )
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    """The mean and population standard deviation (0 for one value, NaN for none, NaN where a
+    value is not finite: statistics.pstdev raises AttributeError on NaN, and an env that
+    returns NaN rewards must not crash the learner's summary)."""
+    if not values:
+        return math.nan, math.nan
+    arr = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(arr).all():
+        return float(np.mean(arr)), math.nan
+    return float(arr.mean()), float(arr.std())
 
 
 def columns(algo: Algorithm) -> tuple[str, ...]:

@@ -207,7 +207,8 @@ def test_config_file_errors(tmp_path):
     unknown = tmp_path / "unknown.yaml"
     unknown.write_text("learning_rate: 0.1\n")
     proc = cli("launch", "--config", str(unknown))
-    assert proc.returncode == 2 and "unknown settings: learning_rate" in proc.stderr
+    assert proc.returncode == 2 and "unknown settings: learning_rate (did you mean lr, " \
+        "stable-baselines3's learning_rate?)" in proc.stderr
     proc = cli("launch", "--config", str(tmp_path / "missing.yaml"))
     assert proc.returncode == 2 and "does not exist" in proc.stderr
     no_traceback(proc)
@@ -219,9 +220,11 @@ def test_config_file_errors(tmp_path):
 
 
 @pytest.mark.parametrize("argv,message", [
-    (["launch", "--wrokers", "2"], "error: unrecognized arguments: --wrokers 2; see launch --help"),
-    # no abbreviations: --worker is not --workers
-    (["launch", "--worker", "2"], "error: unrecognized arguments: --worker 2; see launch --help"),
+    (["launch", "--wrokers", "2"], "error: unrecognized arguments: --wrokers 2 (did you mean "
+                                   "--workers?); see launch --help"),
+    # no abbreviations: --worker is not --workers, but it is suggested
+    (["launch", "--worker", "2"], "error: unrecognized arguments: --worker 2 (did you mean "
+                                  "--workers?); see launch --help"),
     (["a3c", "lerner"], "error: argument command: invalid choice: 'lerner'"),
 ])
 def test_a_typo_is_one_line_that_points_to_help(argv, message):

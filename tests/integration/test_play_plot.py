@@ -212,3 +212,48 @@ def test_eval_reports_how_it_acted_and_names_frozenlakes_actions(tmp_path):
     assert text.splitlines()[1].split() == ["state", "\u2190", "\u2193", "\u2192", "\u2191"]
     assert table_report(np.zeros((3, 2)), "CartPole-v1").splitlines()[1].split() == [
         "state", "0", "1"]
+
+
+NO_RENDER_MODE = '''
+import gymnasium as gym
+import numpy as np
+
+
+class Env(gym.Env):
+    """A user's env whose constructor takes no render_mode (not every env follows gymnasium)."""
+
+    def __init__(self, frames=True):
+        self.frames = frames
+        self.observation_space = gym.spaces.Box(0, 1, (2,), np.float32)
+        self.action_space = gym.spaces.Discrete(2)
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.zeros(2, np.float32), 1.0, self.t >= 5, False, {}
+
+    def render(self):
+        return np.full((32, 48, 3), 7 * self.t, np.uint8) if self.frames else None
+'''
+
+
+def test_play_records_an_env_whose_constructor_takes_no_render_mode(tmp_path, monkeypatch):
+    """`a3c play --video` once said 'bad --env-kwargs ... render_mode' where no --env-kwargs
+    were given; an env that draws frames without being asked is recorded, one that draws none
+    is one line saying what gymnasium expects."""
+    (tmp_path / "norender.py").write_text(NO_RENDER_MODE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    run = make_checkpoint(tmp_path, env="norender:Env")
+    video = str(tmp_path / "out.mp4")
+    episodes = play(str(run), episodes=1, video=video, seed=0)
+    assert episodes[0].length == 5
+    frames, w, h = read_video(video)
+    assert frames == 6 and w * 32 == h * 48  # one after the reset and each step; small frames grow
+    blind = make_checkpoint(tmp_path / "blind", env="norender:Env", env_kwargs={"frames": False})
+    with pytest.raises(UserError, match="renders no frames .*render_mode in its constructor"):
+        play(str(blind), episodes=1, video=str(tmp_path / "none.mp4"))

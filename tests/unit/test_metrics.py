@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import csv
+import math
 
 import pytest
 
 from a3c.config.algorithms import ALGORITHMS
-from a3c.runs.metrics import CHARTS, SHARED, MetricsLogger, columns
+from a3c.runs.metrics import CHARTS, SHARED, MetricsLogger, columns, mean_std
 
 
 def rows(path):
@@ -53,3 +54,16 @@ def test_a_resumed_run_appends_under_the_header_its_file_already_has(tmp_path):
     header, first, second = rows(tmp_path / "metrics.csv")
     assert header == old and first == ["0.5", "10", "1", "0.7", "9", "3"]
     assert second == ["1.000", "100", "2", "0.25", "50", ""]
+
+
+def test_mean_std_of_returns_is_numbers_even_where_an_env_returned_nan():
+    """statistics.pstdev raises AttributeError on NaN: an env with NaN rewards once crashed the
+    learner's final evaluation, and no summary.json was written."""
+    assert mean_std([1.0, 3.0]) == (2.0, 1.0)
+    assert mean_std([5.0]) == (5.0, 0.0)
+    mean, std = mean_std([])
+    assert math.isnan(mean) and math.isnan(std)
+    mean, std = mean_std([1.0, float("nan")])
+    assert math.isnan(mean) and math.isnan(std)
+    mean, std = mean_std([1.0, float("inf")])
+    assert mean == float("inf") and math.isnan(std)
