@@ -15,6 +15,8 @@ on but the stop rule off.
     pip install -e ".[bench]"
     python scripts/bench_cartpole.py --seeds 5             # everything (about 15 minutes)
     python scripts/bench_cartpole.py --algos a3c --seeds 5
+    python scripts/bench_cartpole.py --algos a3c,ppo --seeds 3 \
+        --plot docs/benchmarks/img/cartpole.png
 """
 
 from __future__ import annotations
@@ -30,6 +32,9 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchlib import plot_curves  # noqa: E402
+
 TARGET = 475.0
 WINDOW = 20
 
@@ -44,12 +49,14 @@ def sb3_child(algo: str, seed: int, budget: int) -> None:
     from stable_baselines3.common.env_util import make_vec_env
 
     returns: list[float] = []
+    curve: list[tuple[int, float]] = []  # (env steps, return) of each training episode
 
     class StopRule(BaseCallback):
         def _on_step(self) -> bool:
             for info in self.locals["infos"]:
                 if "episode" in info:
                     returns.append(info["episode"]["r"])
+                    curve.append((int(self.num_timesteps), float(info["episode"]["r"])))
             return not (len(returns) >= WINDOW and statistics.fmean(returns[-WINDOW:]) >= TARGET)
 
     if algo == "a2c":  # rl-baselines3-zoo hyperparams/a2c.yml, CartPole-v1
@@ -73,7 +80,8 @@ def sb3_child(algo: str, seed: int, budget: int) -> None:
     model.learn(total_timesteps=total, callback=StopRule())
     wall = time.monotonic() - t0
     solved = len(returns) >= WINDOW and statistics.fmean(returns[-WINDOW:]) >= TARGET
-    print(json.dumps({"env_steps": int(model.num_timesteps), "wall_s": wall, "solved": solved}))
+    print(json.dumps({"env_steps": int(model.num_timesteps), "wall_s": wall, "solved": solved,
+                      "curve": curve}))
 
 
 def run_sb3(algo: str, seed: int, budget: int) -> dict:
@@ -93,6 +101,8 @@ def run_ours(algo: str, seed: int, extra: list[str], tmp: Path) -> dict:
     subprocess.run(argv, capture_output=True, text=True, check=True)
     cmd_s = time.monotonic() - t0
     s = json.loads((run_dir / "summary.json").read_text())
+    with open(run_dir / "episodes.csv") as f:
+        curve = [(int(r["env_steps"]), float(r["return"])) for r in csv.DictReader(f)]
     with open(run_dir / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
 
@@ -101,10 +111,20 @@ def run_ours(algo: str, seed: int, extra: list[str], tmp: Path) -> dict:
         return statistics.median(vals) if vals else float("nan")
 
     return {"env_steps": s["env_steps"], "wall_s": s["wall_s"], "solved": s["solved"],
-            "cmd_s": cmd_s, "eval": s["eval_return_mean"],
+            "cmd_s": cmd_s, "eval": s["eval_return_mean"], "curve": curve,
             "updates_per_s": s["updates"] / s["wall_s"],
             "bytes_per_update": col("transport/bytes_per_update"),
             "wait_frac": col("transport/worker_wait_frac")}
+
+
+def plot(results: dict[str, list[dict]], path: str) -> None:
+    """A PNG of every candidate's training return (the stop rule's running mean of the last
+    WINDOW episodes) against env steps, one line per seed, ours beside SB3's."""
+    seeds = len(next(iter(results.values())))
+    plot_curves({name: [r["curve"] for r in rows] for name, rows in results.items()}, path,
+                title=f"CartPole-v1, launch --workers 2 and stable-baselines3 (zoo settings), "
+                      f"{seeds} seeds", target=TARGET, window=WINDOW)
+    print(f"curves: {path}")
 
 
 def median(rows: list[dict], key: str) -> float:
@@ -124,6 +144,7 @@ def main() -> None:
     p.add_argument("--no-throughput", action="store_true", help="skip the throughput runs")
     p.add_argument("--extra", default="", help="extra flags for launch (one string)")
     p.add_argument("--throughput-steps", type=int, default=1_500_000)
+    p.add_argument("--plot", default="", help="also write the learning curves to this PNG")
     p.add_argument("--child", choices=["a2c", "ppo", "dqn"], help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument("--budget", type=int, default=0, help=argparse.SUPPRESS)
@@ -179,6 +200,8 @@ def main() -> None:
         print(f"{algo}: updates/s {median(rows, 'updates_per_s'):.0f}, bytes per update "
               f"{median(rows, 'bytes_per_update'):.0f}, share of worker time waiting on the wire "
               f"{median(rows, 'wait_frac'):.3f}")
+    if args.plot:
+        plot(results, args.plot)
     if tput:
         print(f"a3c throughput (2 workers, learning, no stop rule): median "
               f"{statistics.median(tput):.0f} env steps/s")

@@ -20,6 +20,7 @@ per process. Medians over ``--seeds``.
 
     pip install -e ".[bench,mujoco,box2d]"
     python scripts/bench_continuous.py --tasks pendulum --seeds 3     # about 5 minutes
+    python scripts/bench_continuous.py --tasks pendulum --plot docs/benchmarks/img/pendulum.png
     python scripts/bench_continuous.py --tasks halfcheetah            # about 30 minutes
 """
 
@@ -36,7 +37,7 @@ from collections import deque
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchlib import first_reaching, launch  # noqa: E402
+from benchlib import first_reaching, launch, plot_curves  # noqa: E402
 
 WINDOW = 20
 
@@ -54,12 +55,14 @@ def sb3_child(task: str, seed: int, steps: int) -> None:
     target = -200.0 if task.startswith("pendulum") else None
     t0 = time.monotonic()
     solved_at: list[float] = []
+    curve: list[tuple[int, float]] = []  # (env steps, return) of each training episode
 
     class Watch(BaseCallback):
         def _on_step(self) -> bool:
             for info in self.locals["infos"]:
                 if "episode" in info:
                     returns.append(float(info["episode"]["r"]))
+                    curve.append((int(self.num_timesteps), float(info["episode"]["r"])))
             if target is not None and len(returns) == WINDOW \
                     and statistics.fmean(returns) >= target:
                 solved_at.append(time.monotonic() - t0)
@@ -96,7 +99,7 @@ def sb3_child(task: str, seed: int, steps: int) -> None:
     wall = time.monotonic() - t0
     out = {"env_steps": int(model.num_timesteps), "train_s": wall,
            "solved_s": solved_at[0] if solved_at else None,
-           "window": statistics.fmean(returns) if returns else None}
+           "window": statistics.fmean(returns) if returns else None, "curve": curve}
     if task == "halfcheetah":  # 10 episodes of the final policy, normalization frozen
         env.training, env.norm_reward = False, False
         rets, obs, ep = [], env.reset(), 0.0
@@ -127,7 +130,7 @@ def run_ours(env: str, algo: str, seed: int, tmp: Path, *args: str) -> dict:
     s = run.summary
     return {"env_steps": s["env_steps"], "train_s": s["wall_s"], "cmd_s": run.wall_s,
             "solved": s["solved"], "window": s.get("return_window"),
-            "eval": s.get("eval_return_mean"), "rows": run.rows}
+            "eval": s.get("eval_return_mean"), "rows": run.rows, "curve": run.curve}
 
 
 def med(values: list) -> float | None:
@@ -155,18 +158,26 @@ def halfcheetah(seeds: list[int], steps: int, tmp: Path) -> None:
           "(target >= 0)")
 
 
-def pendulum(seeds: list[int], tmp: Path) -> None:
+def pendulum(seeds: list[int], tmp: Path, plot: str = "") -> None:
     print("Pendulum-v1: seconds of training to a mean of -200 over the last 20 episodes")
     results: dict[str, list[float | None]] = {}
+    curves: dict[str, list[list[tuple[int, float]]]] = {}
     for algo, budget in (("a3c", 3_000_000), ("a2c", 3_000_000), ("ppo", 300_000)):
         runs = [run_ours("Pendulum-v1", algo, s, tmp, "--total-steps", str(budget),
                          "--target-return", "-200", "--eval-episodes", "0") for s in seeds]
         results[f"ours {algo}"] = [r["train_s"] if r["solved"] else None for r in runs]
         results[f"ours {algo} steps"] = [r["env_steps"] for r in runs]
+        curves[algo] = [r["curve"] for r in runs]
     for task, budget in (("pendulum-ppo", 300_000), ("pendulum-a2c", 2_000_000)):
         runs = [run_sb3(task, s, budget) for s in seeds]
         results[f"SB3 {task[9:]}"] = [r["solved_s"] for r in runs]
         results[f"SB3 {task[9:]} steps"] = [r["env_steps"] for r in runs]
+        curves[f"sb3_{task[9:]}"] = [r["curve"] for r in runs]
+    if plot:
+        plot_curves(curves, plot, title=f"Pendulum-v1, launch --workers 2 (presets) and "
+                    f"stable-baselines3 (zoo settings), {len(seeds)} seed(s)", target=-200.0,
+                    window=WINDOW)
+        print(f"  curves: {plot}")
     sb3 = [med(results[k]) for k in ("SB3 ppo", "SB3 a2c")]
     fastest = min(x for x in sb3 if x is not None) if any(x is not None for x in sb3) else None
     for name in ("ours a3c", "ours a2c", "ours ppo", "SB3 ppo", "SB3 a2c"):
@@ -194,6 +205,8 @@ def main() -> None:
     p.add_argument("--tasks", default="pendulum,lunar,halfcheetah")
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--steps", type=int, default=1_000_000, help="HalfCheetah's env steps")
+    p.add_argument("--plot", default="", help="pendulum: also write the learning curves to "
+                   "this PNG")
     p.add_argument("--child", help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
     a = p.parse_args()
@@ -204,7 +217,8 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench-continuous-"))
     for task in a.tasks.split(","):
         {"halfcheetah": lambda: halfcheetah(seeds, a.steps, tmp),
-         "pendulum": lambda: pendulum(seeds, tmp), "lunar": lambda: lunar(seeds, tmp)}[task]()
+         "pendulum": lambda: pendulum(seeds, tmp, a.plot),
+         "lunar": lambda: lunar(seeds, tmp)}[task]()
         sys.stdout.flush()
 
 

@@ -21,6 +21,7 @@ class Run:
     summary: dict
     rows: list[dict]  # metrics.csv
     output: str
+    curve: list[tuple[int, float]]  # episodes.csv: (env steps, return) of each training episode
 
 
 def launch(run_dir: Path, *args: str, timeout: float) -> Run:
@@ -37,7 +38,9 @@ def launch(run_dir: Path, *args: str, timeout: float) -> Run:
     summary = json.loads((run_dir / "summary.json").read_text())
     with (run_dir / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
-    return Run(wall, summary, rows, proc.stdout)
+    with (run_dir / "episodes.csv").open() as f:
+        curve = [(int(r["env_steps"]), float(r["return"])) for r in csv.DictReader(f)]
+    return Run(wall, summary, rows, proc.stdout, curve)
 
 
 def series(rows: list[dict], key: str) -> list[tuple[float, float]]:
@@ -227,3 +230,34 @@ def play_episodes(spec: str, episodes: int, seed: int, policy: Any = None,
     finally:
         env.close()
     return out
+
+
+def plot_curves(curves: dict[str, list[list[tuple[int, float]]]], path: str, *, title: str,
+                target: float | None, window: int) -> None:
+    """A PNG of training returns against env steps: for each candidate (``sb3_NAME`` for a
+    stable-baselines3 baseline, else ours) one line per seed, each the running mean of the last
+    ``window`` episodes of its (env steps, return) pairs, as a stop rule judges them."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for i, (name, runs) in enumerate(curves.items()):
+        label = f"SB3 {name[4:].upper()}" if name.startswith("sb3_") else f"ours: {name}"
+        for k, curve in enumerate(runs):
+            steps = [s for s, _ in curve]
+            rets = [r for _, r in curve]
+            mean = [sum(rets[max(0, j - window + 1):j + 1]) / (j + 1 - max(0, j - window + 1))
+                    for j in range(len(rets))]
+            ax.plot(steps, mean, color=f"C{i}", alpha=0.8, linewidth=1.2,
+                    label=label if k == 0 else None)
+    if target is not None:
+        ax.axhline(target, linestyle="--", color="gray", linewidth=1)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(f"mean return of the last {window} training episodes")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -91,13 +91,28 @@ def config(**flat):
     return train_config(flat)
 
 
+DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+RUNS_MARK = "<!-- test: runs -->"
+
+
+def doc_blocks() -> list[tuple[Path, str, str, bool]]:
+    """Every fenced block of the README and the manual: (file, language, text, whether it is
+    marked ``<!-- test: runs -->`` on the line before it)."""
+    out = []
+    for path in DOC_FILES:
+        text = path.read_text()
+        for m in re.finditer(r"(^[^\n]*\n)?```(\w+)\n(.*?)```", text, re.S | re.M):
+            marked = (m.group(1) or "").strip() == RUNS_MARK
+            out.append((path, m.group(2), m.group(3), marked))
+    return out
+
+
 def readme_files() -> dict[str, str]:
-    """The README's ```python blocks that start with ``# NAME.py``: files a reader saves."""
-    text = (ROOT / "README.md").read_text()
+    """The ```python blocks of the README and the manual that start with ``# NAME.py``: files
+    a reader saves."""
     files = {}
-    for block in re.findall(r"```python\n(.*?)```", text, re.S):
-        first = block.splitlines()[0]
-        m = re.match(r"# (\w+\.py)\b", first)
+    for _, lang, block, _ in doc_blocks():
+        m = re.match(r"# (\w+\.py)\b", block.splitlines()[0]) if lang == "python" else None
         if m:
             files[m.group(1)] = block
     return files

@@ -27,34 +27,42 @@ from a3c.wire.protocol import REASONS, Episode
 REJECT_COUNTERS = (*REASONS, "internal", "unroutable", "handshake")
 TB_RETRY_S = 10.0
 
-CHARTS = (
-    "charts/episodic_return",  # mean return of the episodes finished in the interval
-    "charts/episodic_length",
-    "charts/return_window",  # mean of the last --target-window episodes (the stop rule)
-    "charts/episodes",
-    "charts/SPS",
-    "charts/updates_per_s",
-    "charts/learning_rate",
-)
+# The columns every run has, with what each means (the docs' metrics reference is built from
+# these and from each algorithm record's own metrics).
+HELP: dict[str, str] = {
+    "charts/episodic_return": "mean return of the training episodes finished in the interval",
+    "charts/episodic_length": "their mean length",
+    "charts/return_window": "mean of the last --target-window episodes (the stop rule)",
+    "charts/episodes": "training episodes so far",
+    "charts/SPS": "env steps per second over the interval",
+    "charts/updates_per_s": "optimizer steps (qlearn: table updates) per second",
+    "charts/learning_rate": "the learning rate now (annealed with --lr-anneal)",
+    "eval/mean_return": "an evaluation during training (--eval-every) that ended here",
+    "eval/std_return": "its standard deviation",
+    "eval/episodes": "its episodes",
+    "transport/staleness": "mean versions between a payload's parameters and the learner's",
+    "transport/dropped_stale": "payloads dropped as too stale, so far",
+    "transport/sync_missed": "live workers a synchronous step went on without, so far",
+    "transport/rejected": "messages rejected, so far (by reason below)",
+    **{f"transport/rejected_{r}": f"messages rejected for {r!r}, so far"
+       for r in REJECT_COUNTERS},
+    "transport/live_workers": "workers the learner knows now",
+    "transport/bytes_in_per_s": "bytes received per second",
+    "transport/bytes_out_per_s": "bytes sent per second",
+    "transport/bytes_per_update": "bytes in and out per optimizer step",
+    "transport/worker_wait_frac": "share of the workers' time spent waiting on the wire",
+    "charts/success_rate": "share of the interval's episodes that succeeded (envs that report "
+                           "info['is_success'])",
+    "eval/success_rate": "share of an evaluation's episodes that succeeded",
+}
+CHARTS = ("charts/episodic_return", "charts/episodic_length", "charts/return_window",
+          "charts/episodes", "charts/SPS", "charts/updates_per_s", "charts/learning_rate")
 # after the algorithm's own losses/* columns (its record's metrics)
-SHARED = (
-    "eval/mean_return",  # an evaluation during training (--eval-every) that ended here
-    "eval/std_return",
-    "eval/episodes",
-    "transport/staleness",
-    "transport/dropped_stale",
-    "transport/sync_missed",
-    "transport/rejected",
-    *(f"transport/rejected_{r}" for r in REJECT_COUNTERS),
-    "transport/live_workers",
-    "transport/bytes_in_per_s",
-    "transport/bytes_out_per_s",
-    "transport/bytes_per_update",
-    "transport/worker_wait_frac",
-    # envs that report info["is_success"]: the share of the interval's episodes that succeeded
-    "charts/success_rate",
-    "eval/success_rate",
-)
+SHARED = ("eval/mean_return", "eval/std_return", "eval/episodes", "transport/staleness",
+          "transport/dropped_stale", "transport/sync_missed", "transport/rejected",
+          *(f"transport/rejected_{r}" for r in REJECT_COUNTERS), "transport/live_workers",
+          "transport/bytes_in_per_s", "transport/bytes_out_per_s", "transport/bytes_per_update",
+          "transport/worker_wait_frac", "charts/success_rate", "eval/success_rate")
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:

@@ -50,3 +50,31 @@ def test_bench_worker_refuses_an_unknown_env_in_one_line():
     assert proc.returncode == 2
     assert proc.stderr.startswith("error: unknown env 'Nope-v0'")
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_bench_cartpole_draws_every_candidate_and_seed_as_the_stop_rule_sees_it(tmp_path,
+                                                                                 monkeypatch):
+    """The learning-curve picture: one line per seed of each candidate, each the running mean
+    the stop rule judges (so a curve crosses the target where the run stopped)."""
+    bench = script("bench_cartpole")
+    drawn: list[tuple[str, list[int], list[float]]] = []
+    import matplotlib.axes
+
+    real_plot = matplotlib.axes.Axes.plot
+
+    def spy(self, x, y, *args, **kwargs):
+        drawn.append((kwargs.get("label") or "", list(x), list(y)))
+        return real_plot(self, x, y, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    ours = [{"curve": [(10 * i, float(i)) for i in range(1, 41)]},
+            {"curve": [(20, 500.0), (40, 500.0)]}]
+    theirs = [{"curve": [(5, 1.0), (9, 3.0)]}]
+    out = tmp_path / "curves.png"
+    bench.plot({"a3c": ours, "sb3_a2c": theirs}, str(out))
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [label for label, _, _ in drawn] == ["ours: a3c", "", "SB3 A2C"]
+    _, x, y = drawn[0]
+    assert x == list(range(10, 410, 10))
+    assert y[0] == 1.0 and y[-1] == sum(range(21, 41)) / 20  # the mean of the last 20
+    assert drawn[2][2] == [1.0, 2.0]

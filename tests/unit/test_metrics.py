@@ -8,7 +8,7 @@ import math
 import pytest
 
 from a3c.config.algorithms import ALGORITHMS
-from a3c.runs.metrics import CHARTS, SHARED, MetricsLogger, columns, mean_std
+from a3c.runs.metrics import CHARTS, HELP, SHARED, MetricsLogger, columns, mean_std
 
 
 def rows(path):
@@ -54,6 +54,10 @@ def test_a_resumed_run_appends_under_the_header_its_file_already_has(tmp_path):
     header, first, second = rows(tmp_path / "metrics.csv")
     assert header == old and first == ["0.5", "10", "1", "0.7", "9", "3"]
     assert second == ["1.000", "100", "2", "0.25", "50", ""]
+
+
+def test_every_shared_column_says_what_it_means():
+    assert set(HELP) == set(CHARTS) | set(SHARED)
 
 
 def test_mean_std_of_returns_is_numbers_even_where_an_env_returned_nan():

@@ -1,9 +1,13 @@
-"""Every `launch` and `a3c` command in the README's examples parses with today's CLI, and
-its settings validate, so the README cannot drift from the CLI."""
+"""The README and the manual (docs/) cannot drift from the code: every `launch` and `a3c`
+command in their examples parses with today's CLI and its settings validate; the files they
+ask a reader to save (a ```python block starting with ``# NAME.py``) run as written; the blocks
+marked ``<!-- test: runs -->`` run; the generated reference names every flag; the README stays
+a front page."""
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import re
@@ -17,15 +21,17 @@ import pytest
 from a3c.app import cli
 from a3c.config.algorithms import ALGORITHMS
 from a3c.config.schema import WorkerOptions
-from a3c.config.settings import options, settings_of
+from a3c.config.settings import SETTINGS, options, settings_of
 from envs import make_vec_env, one_per_process
-from tests.helpers import ROOT, free_port, readme_files
+from tests.helpers import DOC_FILES, ROOT, doc_blocks, free_port, readme_files
 
 
 def readme_commands() -> list[str]:
-    text = (ROOT / "README.md").read_text()
+    """Every `launch` and `a3c` command in a ```bash block of the README or a docs page."""
     commands = []
-    for block in re.findall(r"```bash\n(.*?)```", text, re.S):
+    for _, lang, block, _ in doc_blocks():
+        if lang != "bash":
+            continue
         block = block.replace("\\\n", " ")
         for line in block.splitlines():
             for part in line.split("&&"):
@@ -42,6 +48,74 @@ COMMANDS = readme_commands()
 def test_the_readme_has_examples_to_check():
     assert len(COMMANDS) >= 15
     assert "launch --workers 2" in COMMANDS  # the quick start
+    assert len(DOC_FILES) >= 30 and ROOT / "README.md" in DOC_FILES
+
+
+def test_the_readme_is_a_front_page_with_the_two_quick_start_commands():
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) <= 200
+    for command in (
+            'python3 -m venv .venv && . .venv/bin/activate && pip install -e . && launch '
+            '--workers 2',
+            'python3 -m venv .venv && . .venv/bin/activate && pip install -e ".[test,all]" && '
+            'pytest'):
+        assert f"```bash\n{command}\n```" in text
+
+
+def reference():
+    """docs/hooks/reference.py, the mkdocs hook that generates the reference pages."""
+    spec = importlib.util.spec_from_file_location("reference", ROOT / "docs/hooks/reference.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_generated_reference_names_every_flag_and_every_page_marker_renders():
+    ref = reference()
+    os.environ.pop("COLUMNS", None)
+    launch_help = cli.launch_parser([]).format_help()
+    flags = set(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", launch_help))
+    assert "--workers" in flags and "--lr" in flags and "--t-max" in flags
+    built = ref.cli() + ref.settings() + ref.options()
+    missing = sorted(f for f in flags if f not in built)
+    assert not missing, missing
+    settings_page = ref.settings()
+    for s in SETTINGS.values():  # every setting, of every algorithm, with its default
+        assert f"`{s.flag}`" in settings_page, s.name
+    metrics_page = ref.metrics()
+    for record in ALGORITHMS.values():
+        assert all(f"`{m.tag}`" in metrics_page for m in record.metrics), record.name
+    for page in (ROOT / "docs").rglob("*.md"):  # every marker names a generator
+        rendered = ref.render(page.read_text())
+        assert "<!-- reference:" not in rendered, page
+    with pytest.raises(KeyError):
+        ref.render("<!-- reference: nothing -->")
+
+
+RUNS = [pytest.param(path, lang, block, id=f"{path.relative_to(ROOT)}:{i}",
+                     # a block that trains is a training run: the slow selection
+                     marks=[pytest.mark.slow] if "train(" in block or "launch " in block else [])
+        for i, (path, lang, block, runs) in enumerate(doc_blocks()) if runs]
+
+
+def test_some_blocks_are_marked_to_run():
+    assert {p.values[1] for p in RUNS} == {"bash", "python"}
+
+
+@pytest.mark.parametrize("path,lang,block", RUNS)
+def test_a_block_marked_to_run_runs_as_written(path, lang, block, tmp_path):
+    """In a fresh folder, with the project importable as a reader who installed it has it."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PATH": f"{os.path.dirname(sys.executable)}"
+           f"{os.pathsep}{os.environ.get('PATH', '')}"}
+    if lang == "python":
+        (tmp_path / "block.py").write_text(block)
+        argv = [sys.executable, "block.py"]
+    else:
+        argv = ["bash", "-euo", "pipefail", "-c", block]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                          env=env)
+    assert proc.returncode == 0, f"{path}:\n{block}\n{proc.stdout}\n{proc.stderr}"
 
 
 def parse(words: list[str]) -> argparse.Namespace:
