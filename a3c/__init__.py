@@ -1,4 +1,7 @@
-"""Shared code of every process: config, models, losses, wire, checkpoints, CLI."""
+"""What every process shares, in layers (each imports only those beneath it; pyproject.toml's
+import-linter contract): ``app`` (CLI, API, launcher, zygote, Ray backend) above ``learner``
+and ``workers``, then ``acting``, then ``nn``, ``runs`` and ``losses``, then ``config``,
+``wire``, ``envs`` and ``errors``."""
 
 from typing import Any
 
