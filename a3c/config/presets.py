@@ -8,7 +8,9 @@ for (--env, --algo) < --config file < flags; ``--no-preset`` skips the preset. A
 the a3c-paper settings it was measured over, then ``pixel`` (for families of 84x84 frames),
 then the env's family, then the env id itself. Presets are for speed, the defaults for
 correctness. The files are checked as they are read: an unknown setting, one the algorithm
-does not read, a bad value or a key that names neither a family nor a known env is an error.
+does not read or a bad value is an error; a key that names neither a family nor an env a
+family accepts is found by ``unknown_keys`` (the tests run it: checking every env id needs the
+optional families installed).
 """
 
 from __future__ import annotations

@@ -178,7 +178,18 @@ def _help(parser: argparse.ArgumentParser) -> str:
 def cli() -> str:
     from a3c.app import cli as app
 
+    width = os.environ.get("COLUMNS")
     os.environ["COLUMNS"] = WIDTH
+    try:
+        return _cli_pages(app)
+    finally:  # the build's process (or a test's) keeps its own width
+        if width is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = width
+
+
+def _cli_pages(app: Any) -> str:
     top = app.build_parser([])
     out = ["### `launch`", "", "The same as `a3c launch`. Setting groups of algorithms other "
            "than `--algo`'s are accepted only where that algorithm reads them; this is "
@@ -245,20 +256,14 @@ def algorithm(name: str) -> str:
 
 def algorithms() -> str:
     from a3c.config.algorithms import ALGORITHMS
+    from a3c.config.settings import train_config
 
     out = ["| `--algo` | what | workers send | synchronous | page |", "|---|---|---|---|---|"]
-    defaults = _defaults_cfg()
     for name, r in ALGORITHMS.items():
-        sync = "yes" if r.synchronous(defaults(name)) else "no"
+        sync = "yes" if r.synchronous(train_config({"algo": name})) else "no"
         out.append(f"| `{name}` | {_text(r.summary)} | {r.payload} | {sync} | "
                    f"[{name}]({name}.md) |")
     return "\n".join(out) + "\n"
-
-
-def _defaults_cfg() -> Callable[[str], Any]:
-    from a3c.config.settings import train_config
-
-    return lambda algo: train_config({"algo": algo})
 
 
 GENERATORS: dict[str, Callable[..., str]] = {
