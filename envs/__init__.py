@@ -36,6 +36,9 @@ SyncVectorEnv otherwise, an
 AsyncVectorEnv (one process per copy) for stable-retro, which allows one emulator per process
 (also for a ``module:Factory`` env around a retro emulator, or one whose metadata has
 ``"one_per_process": True``).
+Each env of a SyncVectorEnv or AsyncVectorEnv is guarded (``envs.wrappers.EnvGuard``): one
+that raises or returns NaN is made again and its episode dropped, with ``info["env_error"]``
+saying why; the family's own vector envs (EnvPool, gymnasium's native ones) are not.
 Every vector env here autoresets in NEXT_STEP mode: the step that ends an episode returns the
 real final observation, and the following step resets that env (the rollout masks that reset
 step out of the loss).
@@ -52,14 +55,15 @@ from gymnasium.vector import AutoresetMode
 
 from a3c.errors import UserError
 from envs.families import FAMILIES, Family, family_for
+from envs.wrappers import EnvFault, EnvGuard
 
 # isort: off
 # Each module registers its family; this order is that of `a3c envs`.
 from envs import registered, control, atari, pool, minatar, doom, mario, retro, trading, custom  # noqa: F401,E501
 # isort: on
 
-__all__ = ["FAMILIES", "EnvInfo", "Family", "check_spec", "env_info", "family", "family_of",
-           "frame_stack", "installed", "make_env", "make_vec_env", "one_per_process"]
+__all__ = ["FAMILIES", "EnvFault", "EnvInfo", "Family", "check_spec", "env_info", "family",
+           "family_of", "frame_stack", "installed", "make_env", "make_vec_env", "one_per_process"]
 
 
 @dataclass
@@ -125,14 +129,17 @@ def make_env(spec: str, training: bool = True, **kwargs: Any) -> gym.Env:
 
 
 def make_vec_env(spec: str, num_envs: int, env_kwargs: dict[str, Any] | None = None,
-                 training: bool = True) -> gym.vector.VectorEnv:
+                 training: bool = True, step_timeout: float = 0.0) -> gym.vector.VectorEnv:
     """``num_envs`` copies of ``spec`` as one NEXT_STEP-autoresetting vector env (not reset).
 
     Its ``metadata["episode_stats"]`` is "info" when the envs report whole episodes in
-    ``info["episode"]`` (family envs), else "rewards" (count the rewards)."""
+    ``info["episode"]`` (family envs), else "rewards" (count the rewards). ``step_timeout``:
+    a guarded env's reset or step that takes longer is an env error (EnvGuard)."""
     kwargs = dict(env_kwargs or {})
     fam = check_spec(spec)
-    fns = [lambda: make_env(spec, training, **kwargs) for _ in range(num_envs)]
+    # each env guarded: one that fails is made again, its episode dropped (EnvGuard)
+    fns = [lambda: EnvGuard(lambda: make_env(spec, training, **kwargs), step_timeout)
+           for _ in range(num_envs)]
     try:
         if fam.make_vec is not None:
             venv = fam.make_vec(spec, num_envs, kwargs, training)

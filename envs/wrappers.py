@@ -10,6 +10,9 @@
   negative, so an agent may move back to get round an obstacle without being punished.
 - ``PixelObservation``: an image (HxWx3 or HxW) to an 84x84 grayscale uint8 [1, H, W] frame
   with opencv, optionally picking one key of a Dict observation (ViZDoom's ``screen``).
+- ``EnvGuard``: an env that raises in ``reset()`` or ``step()``, or returns a non-finite reward
+  or observation, is closed and made again; the step that failed ends its episode and says why
+  in ``info["env_error"]`` (see ``a3c.acting.stepper``). ``EnvFault`` when that cannot help.
 
 ``pixel_pipeline`` is the chain the screen-based families (ViZDoom, Mario, stable-retro) end
 with: a time limit, frame skipping, 84x84 gray frames, episode statistics, training's reward
@@ -18,6 +21,9 @@ scale and the channel or frame stack.
 
 from __future__ import annotations
 
+import math
+import signal
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -40,6 +46,157 @@ def opencv() -> Any:
         cv2.setNumThreads(1)
         _CV2 = cv2
     return _CV2
+
+
+class EnvFault(Exception):
+    """An env that fails again and again, or cannot be made again: the run cannot go on."""
+
+
+FAULT_RETRIES = 3  # resets of a freshly made env before a failing reset() is an EnvFault
+FAULTS_IN_A_ROW = 20  # failed steps with no good one between them before an EnvFault
+
+
+def fault_line(e: BaseException, where: str) -> str:
+    """An exception as one line: its type and the last line of its message."""
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}{': ' + text[-1][:300] if text else ''} (in {where})"
+
+
+def nonfinite(x: Any) -> bool:
+    """Whether a reward or observation (an array, a number, a dict or tuple of them) holds NaN
+    or Inf; integer and boolean arrays never do. (Every env step asks: a float array's sum is
+    NaN or Inf exactly when an element is, or the sum overflows, which the full check then
+    clears.)"""
+    if type(x) is np.ndarray:
+        if x.dtype.kind != "f":
+            return x.dtype.kind == "c" and not bool(np.isfinite(x).all())
+        return not math.isfinite(x.sum()) and not bool(np.isfinite(x).all())
+    if isinstance(x, float | int | np.integer | np.floating):
+        return not math.isfinite(x)
+    if isinstance(x, dict):
+        return any(nonfinite(v) for v in x.values())
+    if isinstance(x, tuple | list):
+        return any(nonfinite(v) for v in x)
+    return nonfinite(np.asarray(x))
+
+
+def has_floats(space: gym.Space) -> bool:
+    """Whether observations of ``space`` can hold NaN (a float Box, also inside a Dict or
+    Tuple)."""
+    if isinstance(space, gym.spaces.Dict):
+        return any(has_floats(s) for s in space.spaces.values())
+    if isinstance(space, gym.spaces.Tuple):
+        return any(has_floats(s) for s in space.spaces)
+    return isinstance(space, gym.spaces.Box) and space.dtype.kind in "fc"
+
+
+class StepTimeout(Exception):
+    """Raised by SIGALRM inside an env call that took longer than its timeout."""
+
+
+def _alarm(signum: int, frame: Any) -> None:
+    raise StepTimeout
+
+
+class EnvGuard(gym.Wrapper):
+    """One env of a vector env, made by ``make`` and made again when it fails.
+
+    A failed ``step()`` (an exception, a non-finite reward or observation) closes the env and
+    makes a new one, and returns the last good observation, reward 0, ``truncated=True`` and
+    ``info["env_error"]``: the episode ends there, and the vector env resets the new env at its
+    next step. A failed ``reset()`` is retried on a newly made env. An env that keeps failing
+    (``FAULT_RETRIES`` resets, ``FAULTS_IN_A_ROW`` steps) or cannot be made again raises
+    ``EnvFault``: restarting it would not help.
+
+    With ``timeout`` (seconds, in a process's main thread) a call to ``reset()`` or
+    ``step()`` that takes longer fails the same way (SIGALRM interrupts it: Python code and
+    sleeps, not a C call that never returns)."""
+
+    def __init__(self, make: Any, timeout: float = 0.0):
+        self.make = make
+        self.timeout = timeout if threading.current_thread() is threading.main_thread() else 0.0
+        if self.timeout:
+            signal.signal(signal.SIGALRM, _alarm)
+        super().__init__(make())
+        self.float_obs = has_floats(self.env.observation_space)  # else no NaN to look for
+        self.last_obs: Any = None
+        self.in_a_row = 0
+        self.remade = 0
+        self.seed: int | None = None
+
+    def remake(self, why: str) -> None:
+        try:
+            self.env.close()
+        except Exception:  # a broken env may not close cleanly; it is dropped either way
+            pass
+        try:
+            self.env = self.make()
+        except Exception as e:
+            raise EnvFault(f"{why}; making it again failed: {fault_line(e, 'its constructor')}"
+                           ) from e
+        self.remade += 1
+
+    def timed(self, call: Any, *args: Any, **kwargs: Any) -> Any:
+        """``call(*args, **kwargs)``, interrupted by StepTimeout after ``timeout`` seconds."""
+        if not self.timeout:
+            return call(*args, **kwargs)
+        signal.setitimer(signal.ITIMER_REAL, self.timeout)
+        try:
+            return call(*args, **kwargs)
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[Any, dict[str, Any]]:
+        if seed is not None:
+            self.seed = seed
+        elif self.remade and self.seed is not None:
+            seed = self.seed + 7919 * self.remade  # a made-again env: seeded, not the same
+        for attempt in range(FAULT_RETRIES + 1):
+            try:
+                obs, info = self.timed(self.env.reset, seed=seed, options=options)
+                why = "an observation holding NaN or Inf (in reset)" if nonfinite(obs) else ""
+            except StepTimeout:
+                why = f"no answer within --env-step-timeout {self.timeout:g}s (in reset)"
+            except Exception as e:
+                why = fault_line(e, "reset")
+            if not why:
+                self.last_obs = obs
+                return obs, info
+            if attempt == FAULT_RETRIES:
+                raise EnvFault(f"{why}, {FAULT_RETRIES + 1} times in a row on newly made envs")
+            self.remake(why)
+            seed = None if seed is None else seed + 1
+        raise AssertionError("unreachable")
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        why = ""
+        try:
+            if self.timeout:
+                obs, reward, terminated, truncated, info = self.timed(self.env.step, action)
+            else:
+                obs, reward, terminated, truncated, info = self.env.step(action)
+            try:  # every step of every env asks: the fast test first
+                bad = not math.isfinite(reward)
+            except TypeError:
+                bad = nonfinite(reward)
+            if bad:
+                why = "a reward of NaN or Inf (in step)"
+            elif self.float_obs and nonfinite(obs):
+                why = "an observation holding NaN or Inf (in step)"
+        except StepTimeout:
+            why = f"no answer within --env-step-timeout {self.timeout:g}s (in step)"
+        except Exception as e:
+            why = fault_line(e, "step")
+        if not why:
+            self.in_a_row = 0
+            self.last_obs = obs
+            return obs, reward, terminated, truncated, info
+        self.in_a_row += 1
+        if self.in_a_row >= FAULTS_IN_A_ROW:
+            raise EnvFault(f"{why}, {self.in_a_row} steps in a row")
+        self.remake(why)
+        return self.last_obs, 0.0, False, True, {"env_error": why}
 
 
 class EpisodicLife(gym.Wrapper):

@@ -10,6 +10,7 @@ import json
 import signal
 import threading
 import time
+import traceback
 from pathlib import Path
 from types import FrameType
 
@@ -200,8 +201,13 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
     log(f"stopped ({reason}) after {c.env_steps:,} env steps, {c.updates:,} updates, "
         f"{c.train_wall_s:.1f}s; checkpoint {newest or 'none written'}"
         + ("" if ckpt else " (the final one could not be written)"))
-    played = (_final_evaluation(run, server)
-              if reason not in ("interrupted", "checkpoint_failed") else [])
+    played: list[Episode] = []
+    if reason not in ("interrupted", "checkpoint_failed", "env_error", "rejected"):
+        try:
+            played = _final_evaluation(run, server)
+        except Exception as e:  # an env that fails here costs the evaluation, not the summary
+            log(f"the final evaluation failed, the summary has none: {type(e).__name__}: {e}\n"
+                + traceback.format_exc())
     returns = [ep.ret for ep in played]
     server.stop_workers()
     cfg, folder = run.cfg, run.folder
@@ -223,6 +229,8 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         "tensorboard_logdir": str(folder.path),
         "dropped_stale": c.dropped_stale, "sync_missed": c.sync_missed,
         "rejected": dict(c.rejected), "write_failures": dict(c.write_failures),
+        "env_errors": c.env_errors, "env_faults": list(reporter.faults.values()),
+        "error": run.fault,
         "resumed_from": str(run.restored.checkpoint) if run.restored is not None else None,
     })
     reporter.state = "done"
@@ -237,6 +245,11 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         log(f"error: {run.failed_in_a_row} checkpoint writes in a row failed "
             f"({run.last_error}); the run stopped. Newest good checkpoint: "
             f"{newest or 'none'}. Free space in {folder.checkpoints} and --resume {folder.path}")
+        return 1
+    if reason in ("env_error", "rejected"):
+        how = (f"--env-errors {cfg.run.env_errors}" if reason == "env_error"
+               else f"--reject-patience {cfg.run.reject_patience:g}")
+        log(f"error: {run.fault} ({how}); checkpoint {newest or 'none'}")
         return 1
     return 0 if reason != "interrupted" else 130
 

@@ -22,6 +22,7 @@ from learner.run import LearnerRun
 
 STATUS_EVERY_S = 0.5
 LINE_EVERY_S = 10.0
+MAX_FAULT_KINDS = 50  # distinct env faults kept by message (the rest only counted)
 
 
 @dataclass
@@ -68,6 +69,29 @@ class Reporter:
         self.rates = (0.0, 0.0)  # env steps and updates per second in the last interval
         self.action_std: float | None = None  # a Gaussian policy's, as last logged
         self.state = "training"
+        self.faults: dict[str, dict[str, Any]] = {}  # why -> first worker and env, count
+        self.rejections: dict[str, dict[str, Any]] = {}  # reason -> the last one, count
+
+    def rejection(self, reason: str, detail: str, worker: str) -> None:
+        """A rejected message, kept by reason for the status (the launcher says each reason
+        once)."""
+        seen = self.rejections.setdefault(reason, {"reason": reason, "count": 0})
+        seen.update(count=seen["count"] + 1, detail=detail[:300], worker=worker)
+
+    def env_fault(self, worker: str, env: int, why: str, count: int) -> None:
+        """Count an env fault; the first of each kind is a line in the log (the launcher
+        shows it from status.json)."""
+        seen = self.faults.get(why)
+        if seen is not None:
+            seen["count"] += count
+            return
+        if len(self.faults) >= MAX_FAULT_KINDS:
+            return
+        self.faults[why] = {"why": why, "worker": worker, "env": env, "count": count}
+        where = f"worker {worker}" + (f", env {env}" if env >= 0 else "")
+        self.log(f"env fault ({where}): {why}" + (
+            "; that env was made again and its episode dropped"
+            if self.run.cfg.run.env_errors == "restart" else ""))
 
     def episode(self, ep: Episode, worker: str) -> None:
         self.interval.episodes.append(ep)
@@ -142,6 +166,7 @@ class Reporter:
             "transport/rejected": float(sum(rejected.values())),
             **{f"transport/rejected_{r}": float(rejected[r]) for r in REJECT_COUNTERS},
             "transport/live_workers": float(live),
+            "charts/env_errors": float(c.env_errors),
             "transport/bytes_in_per_s": iv.bytes_in / dt,
             "transport/bytes_out_per_s": iv.bytes_out / dt,
             "transport/bytes_per_update": (iv.bytes_in + iv.bytes_out) / updates if updates
@@ -182,6 +207,8 @@ class Reporter:
             "time_limit": cfg.stop.time_limit, "staleness": _mean(self.interval.staleness),
             "dropped_stale": c.dropped_stale, "rejected": dict(c.rejected),
             "write_failures": dict(c.write_failures), "stop_reason": run.stop.reason,
+            "env_errors": c.env_errors, "env_faults": list(self.faults.values()),
+            "rejections": list(self.rejections.values()),
             "workers": self.roster.rows(run.rule.version, now),
             "action_std": self.action_std,
         }

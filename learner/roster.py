@@ -39,6 +39,9 @@ class WorkerEntry:
     backing: Backing = field(default_factory=Backing)  # what its episodes may claim
     user_id: str | None = None  # its CURVE public key (ZAP User-Id); None without CURVE
     fd: int | None = None  # the socket its messages arrive on (for disconnect events)
+    slow_s: float | None = None  # state "slow": how long its current env step has taken
+    rejected_since: float | None = None  # its messages rejected since then, none accepted
+    last_rejection: str = ""
 
 
 JOIN_LINES = 30  # join, reconnect and leave lines logged per minute
@@ -175,8 +178,33 @@ class Roster:
             self.limited(f"worker {entry.name} disconnected ({len(self.workers)} live)")
         return gone
 
+    def rejected(self, identity: bytes, why: str) -> None:
+        """A message of this worker was rejected (its next accepted payload clears it)."""
+        entry = self.workers.get(identity)
+        if entry is not None:
+            if entry.rejected_since is None:
+                entry.rejected_since = time.monotonic()
+            entry.last_rejection = why
+
+    def all_rejected(self, now: float, patience: float) -> WorkerEntry | None:
+        """A live worker none of whose messages was accepted for ``patience`` seconds while
+        they were being rejected."""
+        return next((e for e in self.workers.values() if e.rejected_since is not None
+                     and now - e.rejected_since >= patience), None)
+
+    def slow(self, entry: WorkerEntry, slow_s: Any) -> None:
+        """A heartbeat saying the worker's env step has taken ``slow_s`` seconds so far."""
+        if not isinstance(slow_s, int | float) or not 0 <= slow_s < 1e9 \
+                or entry.state == "stopped":
+            return
+        if entry.state != "slow":
+            self.log(f"worker {entry.name} is slow: one env step has taken {slow_s:.1f}s "
+                     f"so far")
+        entry.state, entry.slow_s = "slow", float(slow_s)
+
     def record(self, entry: WorkerEntry, stats: Stats) -> None:
         """A worker's own counters from its report."""
+        entry.slow_s = None
         entry.steps += stats.steps
         entry.sps = stats.sps
         entry.episodes += len(stats.episodes)
@@ -202,7 +230,7 @@ class Roster:
     def rows(self, version: int, now: float) -> list[dict[str, Any]]:
         """One status row per worker, by slot."""
         return [{"name": e.name, "slot": e.slot, "host": e.host, "pid": e.pid,
-                 "state": e.state, "steps": e.steps,
+                 "state": e.state, "steps": e.steps, "slow_s": e.slow_s,
                  "updates": e.updates, "sps": round(e.sps, 1), "episodes": e.episodes,
                  "last_return": e.last_return, "version_lag": version - e.version,
                  "seen_s_ago": round(now - e.last_seen, 2)}

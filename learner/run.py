@@ -49,12 +49,13 @@ class Counters:
     train_wall_s: float = 0.0
     rejected: Counter[str] = field(default_factory=Counter)  # by reason
     write_failures: Counter[str] = field(default_factory=Counter)  # by file kind
+    env_errors: int = 0  # env faults the workers' envs were made again for
 
     def state_dict(self) -> dict[str, Any]:
         return {"env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
                 "dropped_stale": self.dropped_stale, "sync_missed": self.sync_missed,
                 "train_wall_s": self.train_wall_s, "rejected": dict(self.rejected),
-                "write_failures": dict(self.write_failures)}
+                "write_failures": dict(self.write_failures), "env_errors": self.env_errors}
 
     @classmethod
     def from_state(cls, state: dict[str, Any]) -> Counters:
@@ -64,7 +65,8 @@ class Counters:
                    train_wall_s=float(state["train_wall_s"]),
                    rejected=Counter({str(k): int(v) for k, v in state["rejected"].items()}),
                    write_failures=Counter({str(k): int(v) for k, v in
-                                           state.get("write_failures", {}).items()}))
+                                           state.get("write_failures", {}).items()}),
+                   env_errors=int(state.get("env_errors", 0)))
 
 
 @dataclass
@@ -125,6 +127,7 @@ class LearnerRun:
         self.last_checkpoint_updates = self.counters.updates
         self.best: dict[str, Any] | None = None  # the best periodic evaluation (best.pt)
         self.failed_in_a_row = 0  # checkpoint writes failed since the last good one
+        self.fault: str | None = None  # the env fault that stopped the run (env_error)
         self.last_error: str | None = None  # why the last checkpoint write failed
         self.last_logged: dict[str, float] = {}  # write-failure lines, per file kind
 

@@ -25,6 +25,7 @@ from a3c.wire.protocol import (
     EVALUATED,
     HEARTBEAT,
     HELLO,
+    MAX_FAULT_CHARS,
     PARAMS,
     STATS,
     STOP,
@@ -132,6 +133,8 @@ class LearnerServer:
             rejected[err.reason] += 1
             if sum(rejected.values()) <= 20 or err.reason in ("signature", "version"):
                 self.log(f"rejected a message from {name_of(identity)!r}: {err}")
+            self.reporter.rejection(err.reason, err.detail, name_of(identity))
+            self.roster.rejected(identity, f"{err.reason}: {err.detail}")
             self._send(identity, error_message(err.reason, err.detail, run_id=self.run.run_id))
         except Exception:  # a bug, not bad input: report it and keep serving
             self.counters.rejected["internal"] += 1
@@ -148,6 +151,7 @@ class LearnerServer:
             self.on_payload(identity, entry, msg)
         elif msg.kind == HEARTBEAT:  # known() marked it seen; it may say how far it evaluated
             self.evaluator.progress(identity, msg.body.get("eval_id"), msg.body.get("eval_done"))
+            self.roster.slow(entry, msg.body.get("slow_s"))
         elif msg.kind == EVALUATED:
             self.on_evaluated(identity, msg)
         elif msg.kind == STATS:
@@ -155,7 +159,7 @@ class LearnerServer:
             self.trust.episodes(stats, None, entry.backing)
             self.record(entry, stats)
         elif msg.kind == ERROR:
-            self.log(f"worker {entry.name} reports: {msg.body.get('detail', msg.body)}")
+            self.on_error(identity, entry, msg)
         else:
             raise ProtocolError("unexpected", f"a learner does not accept {msg.kind!r}")
 
@@ -189,6 +193,7 @@ class LearnerServer:
         deltas = self.norms.take(msg)
         self.rule.check(msg)
         stats = parse_stats(msg.body)
+        entry.rejected_since = None  # (set again if what follows rejects it)
         stats.steps = self.trust.steps(msg, stats)
         self.norms.check_counts(deltas, msg, stats)
         self.trust.episodes(stats, stats.steps, entry.backing)
@@ -200,6 +205,29 @@ class LearnerServer:
         # the workers playing an evaluation share do not train now
         training = self.roster.live() - self.evaluator.busy()
         self.apply(self.rule.submit(identity, msg, self.run.progress(), training))
+
+    def on_error(self, identity: bytes, entry: WorkerEntry, msg: Message) -> None:
+        """A worker's own error: an env that cannot go on stops the run (told: stop)."""
+        detail = msg.body.get("detail", msg.body)
+        if msg.body.get("reason") != "env_fault" or not isinstance(detail, str):
+            self.log(f"worker {entry.name} reports: {detail}")
+            return
+        self.env_faults(entry, [(-1, detail[:MAX_FAULT_CHARS], 1)], fatal=True)
+        self._send(identity, stop_message(self.run.run_id, self.stop.reason, msg.seq))
+
+    def env_faults(self, entry: WorkerEntry, faults: list[tuple[int, str, int]],
+                   fatal: bool = False) -> None:
+        """Count a worker's env faults and show each new one; under --env-errors fail (or
+        one the worker cannot recover from) the run stops at the first."""
+        for env, why, count in faults:
+            self.counters.env_errors += count
+            self.reporter.env_fault(entry.name, env, why, count)
+        if faults and (fatal or self.run.cfg.run.env_errors == "fail") \
+                and self.stop.reason is None:
+            env, why, _ = faults[0]
+            where = f"worker {entry.name}" + (f", env {env}" if env >= 0 else "")
+            self.run.fault = f"the env failed ({where}): {why}"
+            self.stop.request("env_error")
 
     def on_evaluated(self, identity: bytes, msg: Message) -> None:
         """A worker's evaluation episodes; answered with parameters (or, at the end, STOP)."""
@@ -230,6 +258,7 @@ class LearnerServer:
     def record(self, entry: WorkerEntry, stats: Stats) -> None:
         """Count a worker's env steps and finished episodes."""
         self.counters.env_steps += stats.steps
+        self.env_faults(entry, stats.env_errors)
         self.roster.record(entry, stats)
         self.reporter.interval.wait_s += stats.wait_s
         for ep in stats.episodes:
@@ -288,6 +317,13 @@ class LearnerServer:
         else:
             self.stop.check(self.counters.env_steps, self.run.wall_s())
         self.roster.forget_silent(now, self.run.cfg.run.heartbeat_timeout, self.waiting)
+        patience = self.run.cfg.run.reject_patience
+        refused = self.roster.all_rejected(now, patience) if patience else None
+        if refused is not None and self.stop.reason is None:
+            self.run.fault = (f"every payload of worker {refused.name} was rejected for "
+                              f"{now - (refused.rejected_since or now):.0f}s; the last: "
+                              f"{refused.last_rejection}")
+            self.stop.request("rejected")
         self.evaluator.give_up(self.roster.live())
         cfg, c = self.run.cfg, self.counters
         ev = self.evaluator.tick(sorted(self.roster.live(), key=self.roster.slot_of),

@@ -12,11 +12,15 @@ Each connection's ZeroMQ routing id is the worker's name and a random token,
 status file or a log can send as a live worker (the learner refuses a second connection that
 claims a live worker's name, and under CURVE binds each name to its key). ``give_up_at`` (a
 monotonic time) bounds every wait and backoff, so a worker gives up when its patience ends.
+
+The socket belongs to the worker's main thread, and to its pulse (``workers.worker.Pulse``)
+while the main thread is inside a slow env step: ``lock`` is held around every use.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from collections.abc import Callable
 
@@ -59,6 +63,7 @@ class LearnerClient:
         self.auth_failures = 0
         self.wire_dtype = "float32"  # the run's --wire-dtype, from the welcome
         self.give_up_at: float | None = None  # no wait or backoff runs past this
+        self.lock = threading.RLock()  # around every use of the socket
         self._connect()
 
     def _connect(self) -> None:
@@ -97,17 +102,18 @@ class LearnerClient:
         With ``copy=False`` the tensor buffers must stay untouched until the reply arrives.
         Returns the sequence number its reply will carry.
         """
-        assert self.sock is not None
-        self.seq += 1
-        msg.seq = self.seq
-        msg.worker_id = self.identity
-        msg.run_id = self.run_id
-        try:
-            self.bytes_out += send(self.sock, msg, copy=copy, wire_dtype=self.wire_dtype)
-        except zmq.Again:
-            pass  # queue full: the learner is gone or swamped; the request will time out
-        self.last_send = time.monotonic()
-        return self.seq
+        with self.lock:
+            assert self.sock is not None
+            self.seq += 1
+            msg.seq = self.seq
+            msg.worker_id = self.identity
+            msg.run_id = self.run_id
+            try:
+                self.bytes_out += send(self.sock, msg, copy=copy, wire_dtype=self.wire_dtype)
+            except zmq.Again:
+                pass  # queue full: the learner is gone or swamped; the request will time out
+            self.last_send = time.monotonic()
+            return self.seq
 
     def request(self, msg: Message, timeout: float | None = None) -> Message | None:
         """Send ``msg`` and wait for its reply (or a STOP). None if it was lost."""
@@ -116,6 +122,10 @@ class LearnerClient:
     def wait(self, seq: int, timeout: float | None = None) -> Message | None:
         """The reply to request ``seq`` (or a STOP). None if the request was lost: the
         connection dropped (backed off) or the timeout passed (reconnected)."""
+        with self.lock:
+            return self._wait(seq, timeout)
+
+    def _wait(self, seq: int, timeout: float | None) -> Message | None:
         start = time.monotonic()
         deadline = start + (timeout if timeout is not None else self.request_timeout)
         if self.give_up_at is not None:
@@ -168,6 +178,17 @@ class LearnerClient:
         self.bytes_in += msg.nbytes
         return msg
 
+    def try_send(self, msg: Message) -> bool:
+        """Send ``msg`` unless the socket is in use now (another thread waits on it)."""
+        if not self.lock.acquire(blocking=False):
+            return False
+        try:
+            self.send(msg)
+            return True
+        finally:
+            self.lock.release()
+
     def close(self) -> None:
-        self._close()
+        with self.lock:
+            self._close()
         self.ctx.term()

@@ -12,6 +12,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -46,7 +47,8 @@ from a3c.wire.protocol import (
     require,
 )
 from a3c.wire.transport import connect_address
-from envs import make_vec_env
+from envs import EnvFault, make_vec_env
+from envs.wrappers import fault_line
 from workers.agents import Agent
 from workers.client import LearnerClient
 from workers.evaluate import EvalPlayer
@@ -67,6 +69,31 @@ class Shutdown(Exception):
     """Raised by the signal handler so that a blocking wait ends at once."""
 
 
+class Pulse:
+    """A thread that heartbeats for the main thread while one env step takes longer than a
+    heartbeat interval: the learner shows the worker as ``slow`` (the step's duration so
+    far), not silent. ``busy`` gives when the current step began (None between steps)."""
+
+    def __init__(self, client: LearnerClient, busy: Callable[[], float | None],
+                 interval: float, version: Callable[[], int]):
+        self.client, self.busy, self.interval, self.version = client, busy, interval, version
+        self.done = threading.Event()
+        self.thread = threading.Thread(target=self.run, name="pulse", daemon=True)
+        self.thread.start()
+
+    def run(self) -> None:
+        while not self.done.wait(self.interval / 2):
+            since, now = self.busy(), time.monotonic()
+            if since is not None and now - since > self.interval \
+                    and now - self.client.last_send > self.interval:
+                self.client.try_send(Message(HEARTBEAT, version=self.version(),
+                                             body={"slow_s": round(now - since, 1)}))
+
+    def stop(self) -> None:
+        self.done.set()
+        self.thread.join()
+
+
 class Session:
     """Envs, model and payload builder for one run, built from a welcome."""
 
@@ -82,7 +109,12 @@ class Session:
         seed = self.cfg.seed + SEED_STRIDE * (self.slot + 1)
         torch.manual_seed(seed)
         cfg = self.cfg
-        self.venv = make_vec_env(cfg.env, cfg.envs_per_worker, cfg.env_kwargs)
+        try:
+            self.venv = make_vec_env(cfg.env, cfg.envs_per_worker, cfg.env_kwargs,
+                                     step_timeout=cfg.run.env_step_timeout)
+        except Exception as e:  # the learner made one: this host's env cannot be made
+            raise EnvFault(f"making {cfg.env} failed on {socket.gethostname()}: "
+                           f"{fault_line(e, 'its constructor')}") from e
         obs_space, act_space = self.venv.single_observation_space, self.venv.single_action_space
         self.model = build_model(cfg, obs_space, act_space)
         self.flat = FlatParams(self.model)
@@ -166,6 +198,7 @@ class Worker:
                 welcome = self.handshake()
                 if welcome is None:
                     return 0
+                self.client.run_id = welcome.run_id
                 if self.session is not None and self.session.same_run(welcome):
                     self.session.load(welcome)
                     self.log(f"rejoined run {welcome.run_id} at version {welcome.version}")
@@ -176,16 +209,25 @@ class Worker:
                     self.log(f"joined run {welcome.run_id} as slot {self.session.slot} "
                              f"({self.session.cfg.algo} on {self.session.cfg.env}, "
                              f"{self.session.cfg.envs_per_worker} envs)")
-                self.client.run_id = welcome.run_id
                 self.client.wire_dtype = self.session.cfg.run.wire_dtype
                 if self.train() == "stop":
                     return 0
         except Shutdown:
             return 0
+        except EnvFault as e:
+            return self.env_failed(str(e))
         finally:
             if self.session is not None:
                 self.session.close()
             self.client.close()
+
+    def env_failed(self, why: str) -> int:
+        """An env that cannot go on: tell the learner (which stops the run) and exit; 0 when
+        the learner said stop, as for any stop."""
+        self.log(f"error: the env failed: {why}")
+        reply = self.client.request(Message(ERROR, body={"reason": "env_fault", "detail": why}),
+                                    timeout=5.0)
+        return 0 if reply is not None and reply.kind == STOP else 1
 
     def handshake(self) -> Message | None:
         """Hello until welcomed; None when told to stop or out of patience."""
@@ -236,6 +278,14 @@ class Worker:
         """Payloads until stop ('stop') or a new handshake is needed ('hello')."""
         s = self.session
         assert s is not None
+        pulse = Pulse(self.client, lambda: s.stepper.busy_since, s.cfg.run.heartbeat_interval,
+                      lambda: s.version)
+        try:
+            return self._train(s)
+        finally:
+            pulse.stop()
+
+    def _train(self, s: Session) -> str:
         client = self.client
         interval = s.cfg.run.heartbeat_interval
         agent, pipelined, kind = s.agent, s.pipelined, s.algo.payload
@@ -263,7 +313,8 @@ class Worker:
             now = time.monotonic()
             stats = Stats(steps=steps, episodes=s.stepper.take_finished(),
                           sps=steps / max(now - t_last, 1e-9),
-                          wait_s=client.wait_s - wait0, losses=losses)
+                          wait_s=client.wait_s - wait0, losses=losses,
+                          env_errors=s.stepper.take_faults())
             t_last, wait0 = now, client.wait_s
             # Pipelined, the next payload rewrites these buffers before the reply: copy them.
             pending = client.send(Message(kind, version=version, body=stats.to_body(),

@@ -14,12 +14,18 @@ Actions are stored as the model's head sampled them and given to the env through
 under --norm-obs or --norm-reward) every observation is added to the worker's statistics and
 the rewards handed back are the normalized ones; episode returns stay the env's own.
 
+An env that failed at a step (``envs.wrappers.EnvGuard``: it raised, or returned NaN, and was
+made again) says why in ``info["env_error"]``: that step is not a real transition, the
+episode it cut is dropped (neither booked nor learned past), and the fault is kept for the
+worker's next report (``take_faults``).
+
 An env that puts ``is_success`` in its info (gymnasium-robotics, Mario's flag) has each
 episode's success read at the episode's last step.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -52,7 +58,9 @@ class Stepper:
         self.model = model
         self.norm = norm
         self.n = venv.num_envs
+        self.busy_since: float | None = time.monotonic()  # inside the env's reset or step
         self.obs, _ = venv.reset(seed=seed)
+        self.busy_since = None
         if norm is not None:
             norm.observe(self.obs)
         self.state: State = model.initial_state(self.n)
@@ -60,6 +68,7 @@ class Stepper:
         self.ep_return = np.zeros(self.n, dtype=np.float64)
         self.ep_length = np.zeros(self.n, dtype=np.int64)
         self.finished: list[Episode] = []
+        self.faults: dict[tuple[int, str], int] = {}  # (env, why) -> count since last taken
         # Family envs report whole episodes in info["episode"] (real scores over whole games,
         # below episodic-life and reward-clipping wrappers); other envs: count the rewards.
         self.info_episodes = venv.metadata.get("episode_stats") == "info"
@@ -81,10 +90,15 @@ class Stepper:
     def advance(self, actions: np.ndarray, next_state: State) -> Transition:
         """Step every env with ``actions`` (as stored) and carry the state produced by
         ``policy``."""
+        self.busy_since = time.monotonic()
         obs, reward, terminated, truncated, info = self.venv.step(self.model.to_env(actions))
+        self.busy_since = None
         valid = ~self.prev_done
         done = terminated | truncated
         reward = np.asarray(reward, dtype=np.float32)
+        failed = self._failed(info)
+        if failed.size:
+            valid[failed] = False
         self.ep_return += reward
         self.ep_length += valid
         ended = np.flatnonzero(done)
@@ -98,7 +112,7 @@ class Stepper:
         else:
             episodes = [(int(i), Episode(float(self.ep_return[i]), int(self.ep_length[i]),
                                          success_of(info, int(i))))
-                        for i in ended]
+                        for i in ended if i not in failed]
         if ended.size:
             self.ep_return[ended] = 0.0
             self.ep_length[ended] = 0
@@ -114,6 +128,23 @@ class Stepper:
             self.norm.observe(obs)
             reward = self.norm.reward(reward, done, valid)
         return Transition(reward, np.asarray(terminated), done, valid, ended, episodes)
+
+    def _failed(self, info: dict) -> np.ndarray:
+        """Indices of the envs whose step failed (their faults counted)."""
+        why = info.get("env_error")
+        if why is None:
+            return np.zeros(0, dtype=np.int64)
+        failed = np.flatnonzero(info["_env_error"])
+        for i in failed:
+            key = (int(i), str(why[i]))
+            self.faults[key] = self.faults.get(key, 0) + 1
+        return failed
+
+    def take_faults(self) -> list[tuple[int, str, int]]:
+        """Env faults since the last call: (env index, why, how many times)."""
+        out = [(i, why, n) for (i, why), n in self.faults.items()]
+        self.faults = {}
+        return out
 
     def take_finished(self) -> list[Episode]:
         """Episodes finished since the last call."""

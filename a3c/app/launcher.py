@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import shutil
 import signal
 import socket
@@ -119,6 +120,7 @@ class Launcher:
         self.started = 0.0
         self.listened = False  # the learner has served (its status.json names it)
         self.start_error = ""  # the learner's one-line reason, when it never served
+        self.told: set[str] = set()  # env faults (by message) and rejections (by reason) shown
 
     def on_signal(self, signum: int, frame: Any) -> None:
         self.interrupts += 1
@@ -187,6 +189,9 @@ class Launcher:
                 self.listened = self.listened or status is not None
                 self._restart_workers(now, status if isinstance(status, dict) else {})
                 if isinstance(status, dict):
+                    self._tell_faults(status)
+                    self._tell_rejections(status)
+                if isinstance(status, dict):
                     if display is not None:
                         display.update(rich_table(status, self._processes()))
                     elif now - last_plain >= PLAIN_EVERY_S:
@@ -201,6 +206,39 @@ class Launcher:
                 if isinstance(status, dict):
                     display.update(rich_table(status, self._processes()))
                 display.stop()
+
+    def _tell_faults(self, status: dict[str, Any]) -> None:
+        """Each new kind of env fault, once, as one line (the table counts them)."""
+        faults = status.get("env_faults")
+        for f in faults if isinstance(faults, list) else []:
+            why = f.get("why") if isinstance(f, dict) else None
+            if not isinstance(why, str) or why in self.told:
+                continue
+            self.told.add(why)
+            name = f.get("worker")
+            who = (f"worker-{self.names.index(name)}" if name in self.names else str(name))
+            env = f.get("env")
+            where = who + (f" env {env}" if isinstance(env, int) and env >= 0 else "")
+            if status.get("stop_reason") == "env_error":
+                continue  # the run's error line says it
+            restart = self.cfg.run.env_errors == "restart"
+            print(f"launch: {where}: the env failed: {why}"
+                  + ("; made it again, its episode dropped (counted as env_errors)"
+                     if restart else ""), file=sys.stderr, flush=True)
+
+    def _tell_rejections(self, status: dict[str, Any]) -> None:
+        """Each reason the learner rejected messages for, once, with its last detail."""
+        rejections = status.get("rejections")
+        for r in rejections if isinstance(rejections, list) else []:
+            reason = r.get("reason") if isinstance(r, dict) else None
+            if not isinstance(reason, str) or f"rejected:{reason}" in self.told:
+                continue
+            self.told.add(f"rejected:{reason}")
+            name = r.get("worker")
+            who = (f"worker-{self.names.index(name)}" if name in self.names else str(name))
+            print(f"launch: the learner rejected a message from {who} ({reason}): "
+                  f"{r.get('detail')}; the worker was told, the table counts them",
+                  file=sys.stderr, flush=True)
 
     def _restart_workers(self, now: float, status: dict[str, Any]) -> None:
         if status.get("stop_reason") or self.interrupts or self.gave_up:
@@ -221,8 +259,9 @@ class Launcher:
                     self.learner.signal(signal.SIGTERM)
                     return
                 delay = min(30.0, 2.0 ** len(w.restarts))
-                print(f"launch: {w.name} exited with {code}; restarting in {delay:.0f}s",
-                      file=sys.stderr, flush=True)
+                why = _last_error(w.log_path)
+                print(f"launch: {w.name} exited with {code}" + (f" ({why})" if why else "")
+                      + f"; restarting in {delay:.0f}s", file=sys.stderr, flush=True)
                 w.restart_at = now + delay
             elif now >= w.restart_at:
                 w.restarts.append(now)
@@ -276,6 +315,9 @@ class Launcher:
                       f"its checkpoints and logs could not be written. Free space, then "
                       f"launch --resume {self.run.path}", file=sys.stderr, flush=True)
             return code if code else 1
+        final = read_json(self.run.status)
+        if isinstance(final, dict):
+            self._tell_faults(final)
         print(summary_text(summary), flush=True)
         if code and errors:
             print(errors[-1], file=sys.stderr, flush=True)
@@ -300,6 +342,9 @@ class Launcher:
 
 
 FULL_DISK_BYTES = 1 << 20  # less free than this where the run folder lies: a full disk
+
+
+ERROR_LINE = re.compile(r"^(?:learner \[\s*[\d.]+s\]: |worker \S+: )?(error: .*)$")
 
 
 def summary_text(s: dict[str, Any]) -> str:
@@ -330,6 +375,9 @@ def summary_text(s: dict[str, Any]) -> str:
         lines.append(f"  best evaluation during training: {best['mean']:.2f} over "
                      f"{best['episodes']} episodes at {best['env_steps']:,} env steps "
                      f"({best['checkpoint']})")
+    if s.get("env_errors"):
+        lines.append(f"  env errors: {s['env_errors']:,} (an env raised, hung or returned NaN "
+                     f"or Inf: each kind in summary.json's env_faults)")
     failures = s.get("write_failures") or {}
     if failures:
         lines.append("  writes that failed (disk full?): "
@@ -342,8 +390,24 @@ def summary_text(s: dict[str, Any]) -> str:
 
 
 def _error_lines(path: Path) -> list[str]:
-    """The ``error:`` lines near the end of a process log (its one-line reasons)."""
-    return [line for line in _tail(path, 40).splitlines() if line.startswith("error: ")]
+    """The ``error:`` lines near the end of a process log (its one-line reasons), without
+    the learner's time stamp."""
+    lines = (ERROR_LINE.match(line) for line in _tail(path, 40).splitlines())
+    return [m.group(1) for m in lines if m is not None]
+
+
+EXCEPTION_LINE = re.compile(r"^(?:[\w.]+\.)?\w*(?:Error|Exception|Interrupt|Exit)\b.*")
+
+
+def _last_error(path: Path) -> str:
+    """The last exception line (``ValueError: ...``) or ``error:`` line of a process log:
+    why it exited, on the terminal and not only in its log."""
+    for line in reversed(_tail(path, 60).splitlines()):
+        line = line.strip()
+        m = ERROR_LINE.match(line)
+        if m is not None or EXCEPTION_LINE.match(line):
+            return (m.group(1) if m is not None else line)[:300]
+    return ""
 
 
 def _tail(path: Path, lines: int = 15) -> str:

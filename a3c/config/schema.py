@@ -19,6 +19,7 @@ from typing import Any
 
 OPTIMIZERS = ("rmsprop", "adam")
 WIRE_DTYPES = ("float32", "float16", "bfloat16")
+ENV_ERRORS = ("restart", "fail")
 CNN_KINDS = ("auto", "a3c", "nature", "minatar")
 PIXEL_NORMS = ("scale", "frame")
 ACTIVATIONS = ("tanh", "relu")
@@ -76,6 +77,16 @@ class RunConfig:
                                     exclusive_minimum=0.0)
     heartbeat_timeout: float = opt(10.0, "forget a worker silent for this many seconds",
                                    exclusive_minimum=0.0)
+    env_errors: str = opt("restart", "an env that raises in reset() or step(), or returns a "
+                          "NaN or Inf reward or observation: restart (make that env again, "
+                          "drop its episode, count it) or fail (stop the run at the first, "
+                          "exit 1)", choices=ENV_ERRORS)
+    reject_patience: float = opt(60.0, "stop the run (exit 1) when every payload of a worker "
+                                 "has been rejected for this many seconds (0: never)",
+                                 minimum=0.0)
+    env_step_timeout: float = opt(0.0, "an env step (or reset) longer than this many seconds "
+                                  "is an env error (0: off; a slow step is shown as slow "
+                                  "either way)", minimum=0.0)
 
 
 @dataclass

@@ -34,6 +34,8 @@ HELP: dict[str, str] = {
     "charts/episodic_length": "their mean length",
     "charts/return_window": "mean of the last --target-window episodes (the stop rule)",
     "charts/episodes": "training episodes so far",
+    "charts/env_errors": "env faults so far: an env that raised or returned NaN or Inf, made "
+                         "again (--env-errors)",
     "charts/SPS": "env steps per second over the interval",
     "charts/updates_per_s": "optimizer steps (qlearn: table updates) per second",
     "charts/learning_rate": "the learning rate now (annealed with --lr-anneal)",
@@ -62,7 +64,8 @@ SHARED = ("eval/mean_return", "eval/std_return", "eval/episodes", "transport/sta
           "transport/dropped_stale", "transport/sync_missed", "transport/rejected",
           *(f"transport/rejected_{r}" for r in REJECT_COUNTERS), "transport/live_workers",
           "transport/bytes_in_per_s", "transport/bytes_out_per_s", "transport/bytes_per_update",
-          "transport/worker_wait_frac", "charts/success_rate", "eval/success_rate")
+          "transport/worker_wait_frac", "charts/success_rate", "eval/success_rate",
+          "charts/env_errors")
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:

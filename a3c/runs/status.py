@@ -55,6 +55,13 @@ def plain_line(status: dict[str, Any]) -> str:
         "rejected": sum((status.get("rejected") or {}).values()),
         "workers": len(status.get("workers") or []),
     }
+    slow = [w.get("slow_s") or 0.0 for w in status.get("workers") or []
+            if w.get("state") == "slow"]
+    if slow:  # workers inside one long env step: how many, the longest so far
+        fields["slow"] = len(slow)
+        fields["slow_s"] = _fmt(max(slow))
+    if status.get("env_errors"):  # envs made again after a fault
+        fields["env_errors"] = status["env_errors"]
     if status.get("action_std") is not None:  # a Gaussian policy's spread
         fields["action_std"] = _fmt(status["action_std"], 3)
     ev = status.get("evaluation")
@@ -90,6 +97,9 @@ def rich_table(status: dict[str, Any], processes: dict[str, str]) -> Any:
            _fmt(status.get("updates_per_s")), _ret(status.get("return_window")),
            _ret(status.get("target")), str(status.get("episodes", 0)),
            _fmt(status.get("staleness"), 2), str(sum((status.get("rejected") or {}).values()))]
+    if status.get("env_errors"):  # envs made again after a fault
+        cols.append("env errors")
+        row.append(str(status["env_errors"]))
     if status.get("action_std") is not None:  # a Gaussian policy's spread
         cols.append("action std")
         row.append(_fmt(status["action_std"], 3))
@@ -103,7 +113,10 @@ def rich_table(status: dict[str, Any], processes: dict[str, str]) -> Any:
     seen = set()
     for w in status.get("workers") or []:
         seen.add(w["name"])
-        workers.add_row(w["name"], processes.get(w["name"], "-"), w["state"],
+        state = w["state"]
+        if state == "slow" and w.get("slow_s") is not None:  # inside one long env step
+            state = f"slow ({w['slow_s']:.0f}s step)"
+        workers.add_row(w["name"], processes.get(w["name"], "-"), state,
                         f"{w['steps']:,}", _fmt(w["sps"], 0), str(w["episodes"]),
                         _fmt(w["last_return"]), str(w["version_lag"]))
     for name, proc in processes.items():

@@ -255,6 +255,8 @@ def error_message(reason: str, detail: str, *, run_id: str = "", seq: int = 0) -
 
 
 MAX_EPISODES_PER_MESSAGE = 100_000
+MAX_FAULTS_PER_MESSAGE = 64  # distinct (env, why) pairs one report carries
+MAX_FAULT_CHARS = 500
 
 
 class Episode(NamedTuple):
@@ -298,13 +300,18 @@ class Stats:
     sps: float = 0.0
     wait_s: float = 0.0
     losses: dict[str, float] = field(default_factory=dict)
+    # env faults since the last report (envs.wrappers.EnvGuard): (env index, why, count)
+    env_errors: list[tuple[int, str, int]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.episodes = [Episode(*e) for e in self.episodes]  # (return, length) tuples too
 
     def to_body(self) -> dict[str, Any]:
-        return {"steps": self.steps, "episodes": [e.to_wire() for e in self.episodes],
+        body = {"steps": self.steps, "episodes": [e.to_wire() for e in self.episodes],
                 "sps": self.sps, "wait_s": self.wait_s, "losses": self.losses}
+        if self.env_errors:
+            body["env_errors"] = [list(e) for e in self.env_errors[:MAX_FAULTS_PER_MESSAGE]]
+        return body
 
 
 def parse_stats(body: Mapping[str, Any]) -> Stats:
@@ -327,7 +334,18 @@ def parse_stats(body: Mapping[str, Any]) -> Stats:
             isinstance(k, str) and _finite_number(v) for k, v in losses.items()):
         raise ProtocolError("body", "losses must map names to finite numbers")
     return Stats(steps=steps, episodes=parsed, sps=float(sps), wait_s=float(wait_s),
-                 losses={k: float(v) for k, v in losses.items()})
+                 losses={k: float(v) for k, v in losses.items()},
+                 env_errors=parse_faults(body.get("env_errors", [])))
+
+
+def parse_faults(faults: Any) -> list[tuple[int, str, int]]:
+    """A report's env faults: a list of [env index, why, count]."""
+    if not isinstance(faults, list) or len(faults) > MAX_FAULTS_PER_MESSAGE or not all(
+            isinstance(f, list) and len(f) == 3 and _is_int(f[0]) and 0 <= f[0] < 1 << 20
+            and isinstance(f[1], str) and 0 < len(f[1]) <= MAX_FAULT_CHARS
+            and _is_int(f[2]) and 0 < f[2] < 1 << 40 for f in faults):
+        raise ProtocolError("body", "env_errors must be a list of [env, why, count]")
+    return [(f[0], f[1], f[2]) for f in faults]
 
 
 @dataclass

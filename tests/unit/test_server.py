@@ -8,7 +8,7 @@ import numpy as np
 
 from a3c.wire import protocol as P
 from a3c.wire.protocol import Message
-from learner.a3c import A2CRule
+from learner.a3c import A2CRule, A3CRule
 from tests.helpers import FakeWorker, grad_msg, serving
 from workers.worker import Session
 
@@ -149,3 +149,99 @@ def test_a_payload_held_at_a_synchronous_step_does_not_end_the_run(tmp_path, por
         for c in clients:
             c.close()
         next(gen, None)
+
+
+def wait_until(pred, seconds=5.0):
+    deadline = time.time() + seconds
+    while not pred() and time.time() < deadline:
+        time.sleep(0.02)
+    return pred()
+
+
+def test_env_faults_in_a_report_are_counted_shown_once_and_kept_going(server, worker):
+    worker.hello()
+    n = server.rule.numel
+    faults = [(3, "ZeroDivisionError: division by zero (in step)", 2),
+              (5, "a reward of NaN or Inf (in step)", 1)]
+    for _ in range(2):
+        worker.send(grad_msg(tensors={"grad": np.zeros(n, np.float32)},
+                             body=P.Stats(steps=8, env_errors=faults).to_body()))
+        assert worker.recv().kind == P.PARAMS
+    assert server.counters.env_errors == 6 and server.stop.reason is None
+    status = server.reporter.status()
+    assert status["env_errors"] == 6
+    assert [(f["why"], f["env"], f["count"]) for f in status["env_faults"]] == [
+        ("ZeroDivisionError: division by zero (in step)", 3, 4),
+        ("a reward of NaN or Inf (in step)", 5, 2)]
+    # a malformed fault list is a rejected message, as any bad body
+    worker.send(grad_msg(tensors={"grad": np.zeros(n, np.float32)},
+                         body={"steps": 8, "env_errors": [[3, "", 1]]}))
+    assert worker.recv().body["reason"] == "body"
+
+
+def test_under_env_errors_fail_the_first_fault_stops_the_run(tmp_path, port):
+    srv = next(gen := serving(tmp_path, port, A3CRule, total_steps=10**9, env_errors="fail"))
+    w = FakeWorker(srv.reporter.endpoint)
+    try:
+        w.hello()
+        w.send(grad_msg(tensors={"grad": np.zeros(srv.rule.numel, np.float32)},
+                        body=P.Stats(steps=8, env_errors=[(1, "KeyError: 'x' (in step)", 1)]
+                                     ).to_body()))
+        assert wait_until(lambda: srv.stop.reason == "env_error")
+        assert srv.run.fault == "the env failed (worker w-test, env 1): KeyError: 'x' (in step)"
+    finally:
+        w.close()
+        next(gen, None)
+
+
+def test_a_worker_whose_env_cannot_go_on_is_told_to_stop_and_the_run_stops(server, worker):
+    worker.hello()
+    worker.send(Message(P.ERROR, run_id="run-1",
+                        body={"reason": "env_fault", "detail": "making X failed on h: boom"}))
+    reply = worker.recv()
+    assert reply.kind == P.STOP and reply.body["reason"] == "env_error"
+    assert server.run.fault == "the env failed (worker w-test): making X failed on h: boom"
+
+
+def test_a_worker_whose_payloads_are_all_rejected_stops_the_run_after_the_patience(
+        tmp_path, port):
+    srv = next(gen := serving(tmp_path, port, A3CRule, total_steps=10**9, reject_patience=1.0))
+    w = FakeWorker(srv.reporter.endpoint)
+    try:
+        w.hello()
+        n = srv.rule.numel
+        w.send(grad_msg(tensors={"grad": np.full(n, np.nan, np.float32)}))
+        assert w.recv().body["reason"] == "nonfinite"
+        # an accepted payload in between restarts the patience
+        time.sleep(0.6)
+        w.send(grad_msg(tensors={"grad": np.zeros(n, np.float32)}))
+        assert w.recv().kind == P.PARAMS
+        time.sleep(0.6)
+        assert srv.stop.reason is None
+        started = time.time()
+        while srv.stop.reason is None and time.time() - started < 5:
+            w.send(grad_msg(tensors={"grad": np.full(n, np.nan, np.float32)}))
+            if w.sock.poll(2000):  # (no reply once the run stopped)
+                assert w.recv().body["reason"] == "nonfinite"
+            time.sleep(0.1)
+        assert srv.stop.reason == "rejected" and time.time() - started >= 0.9
+        assert srv.run.fault.startswith("every payload of worker w-test was rejected for ")
+        assert "the last: nonfinite: " in srv.run.fault
+        said = srv.reporter.status()["rejections"]
+        assert [(r["reason"], r["worker"]) for r in said] == [("nonfinite", "w-test")]
+    finally:
+        w.close()
+        next(gen, None)
+
+
+def test_a_heartbeat_inside_a_slow_step_shows_the_worker_slow_until_its_payload(
+        server, worker):
+    worker.hello()
+    worker.send(Message(P.HEARTBEAT, run_id="run-1", body={"slow_s": 12.5}))
+    assert wait_until(lambda: [r["state"] for r in server.reporter.status()["workers"]]
+                      == ["slow"])
+    assert server.reporter.status()["workers"][0]["slow_s"] == 12.5
+    worker.send(grad_msg(tensors={"grad": np.zeros(server.rule.numel, np.float32)}))
+    assert worker.recv().kind == P.PARAMS
+    row = server.reporter.status()["workers"][0]
+    assert row["state"] == "training" and row["slow_s"] is None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from rich.console import Console
 
-from a3c.app.launcher import summary_text
+from a3c.app.launcher import _error_lines, _last_error, summary_text
 from a3c.runs.status import parse_plain_line, plain_line, progress, rich_table
 
 STATUS = {
@@ -66,3 +66,30 @@ def test_summary_text_names_the_run_files():
     assert text.startswith("solved") and "tensorboard --logdir runs/x" in text
     assert "not solved (stopped by time_limit)" in summary_text(
         {**s, "solved": False, "stop_reason": "time_limit", "eval_episodes": 0})
+
+
+def test_a_process_logs_last_error_is_found_for_the_terminal(tmp_path):
+    log = tmp_path / "worker-0.log"
+    log.write_text("worker w: joined run r\nTraceback (most recent call last):\n"
+                   '  File "x.py", line 3, in step\nRuntimeError: the port is closed\n')
+    assert _last_error(log) == "RuntimeError: the port is closed"
+    log.write_text("worker h-1-0: error: the env failed: boom\nworker h-1-0: bye\n")
+    assert _last_error(log) == "error: the env failed: boom"
+    log.write_text("worker w: joined run r\n")
+    assert _last_error(log) == ""
+    log.write_text("learner [   0.44s]: error: the env failed (worker w): x\n")
+    assert _error_lines(log) == ["error: the env failed (worker w): x"]
+
+
+def test_the_status_shows_env_errors_and_slow_workers():
+    status = {"state": "training", "env_errors": 3,
+              "workers": [{"name": "w0", "slot": 0, "state": "slow", "slow_s": 12.0,
+                           "steps": 0, "sps": 0.0, "episodes": 0, "last_return": None,
+                           "version_lag": 0}]}
+    fields = parse_plain_line(plain_line(status))
+    assert fields["env_errors"] == "3" and fields["slow"] == "1" and fields["slow_s"] == "12.0"
+    console = Console(width=200, record=True)
+    console.print(rich_table(status, {}))
+    text = console.export_text()
+    assert "env errors" in text and "slow (12s step)" in text
+    assert "slow" not in parse_plain_line(plain_line({**status, "workers": []}))
