@@ -7,12 +7,14 @@ A user error (an unknown setting, a bad value) raises ``UserError`` before any p
 starts; one the learner finds (an env spec that cannot be imported or made) raises it when
 the learner exits, with no run folder left; a run that fails later raises ``TrainError``.
 
-The env reaches the worker processes by name, never by pickling: a gymnasium id, a
+The env reaches the worker processes by name where it has one: a gymnasium id, a
 ``module:Factory`` spec, or a callable that is importable where it is defined (a module-level
 class or function; then its ``module:qualname`` is the spec). A callable defined in the
 script being run (``__main__``) is imported by the workers from that script's file, as
 multiprocessing's spawn does: the script's top level must then be guarded by ``if __name__ ==
-"__main__":``. Lambdas and nested functions cannot be imported and are refused.
+"__main__":``. Any other callable (defined in a notebook, ``python -c`` or a REPL, a lambda, a
+nested function, a script outside the current folder) travels by value: pickled with
+cloudpickle (``envs.custom.pickled_spec``), refused in one line only where it cannot be.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from a3c.config.settings import did_you_mean, load_yaml, settings_of
 from a3c.errors import UserError
 from a3c.runs.folder import read_json
 from envs import env_info, make_env
+from envs.custom import pickled_spec
 
 
 class TrainError(RuntimeError):
@@ -79,31 +82,26 @@ def env_spec(env: str | Callable[..., Any]) -> str:
                         f"returning an env, not {type(env).__name__}")
     module, name = getattr(env, "__module__", None), getattr(env, "__qualname__", "")
     if not module or not name or "<" in name or "." in name:
-        raise UserError(f"env {env!r} cannot be imported by the worker processes (a lambda, "
-                        "a nested function or a method): define it at the top level of a "
-                        "module and pass it, or its 'module:name' spec")
+        return pickled_spec(env)  # a lambda, a nested function or a method
     if module == "__main__":
         module = _main_module()
+        if module is None:
+            return pickled_spec(env)
     return f"{module}:{name}"
 
 
-def _main_module() -> str:
+def _main_module() -> str | None:
     """The import name of the script being run, as the workers (started in the current
-    folder) will import it."""
+    folder) will import it; None where they cannot (a notebook, python -c, a REPL, a script
+    in another folder)."""
     main = sys.modules.get("__main__")
     path = getattr(main, "__file__", None)
     spec = getattr(main, "__spec__", None)
     if spec is not None and getattr(spec, "name", None) and spec.name != "__main__":
         return str(spec.name)  # python -m pkg.script
-    if not path:
-        raise UserError("an env defined in an interactive session cannot reach the worker "
-                        "processes: define it in a module (a .py file) and pass it from there")
-    file = Path(path).resolve()
-    if file.parent != Path.cwd().resolve():
-        raise UserError(f"the env's script {file} is not in the current folder, where the "
-                        "workers import it from: run it from its folder, or put the env in "
-                        "an importable module")
-    return file.stem
+    if not path or Path(path).resolve().parent != Path.cwd().resolve():
+        return None
+    return Path(path).stem
 
 
 def train(env: str | Callable[..., Any] = "CartPole-v1", algo: str = "a3c", workers: int = 2,
@@ -127,6 +125,7 @@ def train(env: str | Callable[..., Any] = "CartPole-v1", algo: str = "a3c", work
                         f"{resolved.launch.backend!r} use `launch --backend "
                         f"{resolved.launch.backend}`")
     launcher = Launcher(resolved)
+    launcher.notebook = _in_notebook()
     out = _Tee(sys.stdout if verbose else None)
     handlers = _signal_handlers()
     try:
@@ -143,6 +142,14 @@ def train(env: str | Callable[..., Any] = "CartPole-v1", algo: str = "a3c", work
         raise TrainError(f"the run in {launcher.run.path} did not finish (exit {code}); its "
                          f"logs are in {launcher.run.logs}")
     return TrainResult(bool(summary.get("solved")), launcher.run.path, summary, out.getvalue())
+
+
+def _in_notebook() -> bool:
+    """Whether this is a Jupyter kernel (where train() shows its live table in the cell)."""
+    shell = sys.modules.get("IPython")
+    get = getattr(shell, "get_ipython", None)
+    ip = get() if callable(get) else None
+    return ip is not None and type(ip).__name__ == "ZMQInteractiveShell"
 
 
 def _check_names(settings: dict[str, Any]) -> None:

@@ -18,6 +18,8 @@ A start that fails removes the run folder it made.
 from __future__ import annotations
 
 import dataclasses
+import html
+import io
 import os
 import re
 import shutil
@@ -31,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
 from rich.live import Live
 
 from a3c.app.zygote import Zygote, ZygoteChild, zygote
@@ -120,6 +123,7 @@ class Launcher:
         self.started = 0.0
         self.listened = False  # the learner has served (its status.json names it)
         self.start_error = ""  # the learner's one-line reason, when it never served
+        self.notebook = False  # show the live table in a Jupyter cell (train() sets it)
         self.told: set[str] = set()  # env faults (by message) and rejections (by reason) shown
 
     def on_signal(self, signum: int, frame: Any) -> None:
@@ -171,8 +175,9 @@ class Launcher:
     def _supervise(self) -> None:
         live = sys.stdout.isatty() and not self.opts.plain
         display: Any = None
-        if live:
-
+        if self.notebook:  # train() in Jupyter: the table in the cell's output
+            display = NotebookTable()
+        elif live:
             display = Live(refresh_per_second=4, transient=False)
             display.start()
         last_plain = 0.0
@@ -204,7 +209,7 @@ class Launcher:
             if display is not None:
                 status = read_json(self.run.status)
                 if isinstance(status, dict):
-                    display.update(rich_table(status, self._processes()))
+                    display.update(rich_table(status, self._processes()), refresh=True)
                 display.stop()
 
     def _tell_faults(self, status: dict[str, Any]) -> None:
@@ -342,6 +347,33 @@ class Launcher:
 
 
 FULL_DISK_BYTES = 1 << 20  # less free than this where the run folder lies: a full disk
+
+
+class NotebookTable:
+    """The live table as one output of a Jupyter cell, updated in place (IPython's display
+    ids), with the interface of rich's Live that the launcher uses."""
+
+    EVERY_S = 0.5
+
+    def __init__(self) -> None:
+        from IPython.display import HTML, display  # an optional extra: only in a notebook
+
+        self.html = HTML
+        self.handle = display(HTML("<pre>starting the learner and workers...</pre>"),
+                              display_id=True)
+        self.last = 0.0
+
+    def update(self, renderable: Any, refresh: bool = False) -> None:
+        now = time.monotonic()
+        if not refresh and now - self.last < self.EVERY_S:
+            return
+        self.last = now
+        console = Console(width=110, record=True, file=io.StringIO(), force_jupyter=False)
+        console.print(renderable)
+        self.handle.update(self.html(f"<pre>{html.escape(console.export_text())}</pre>"))
+
+    def stop(self) -> None:
+        pass
 
 
 ERROR_LINE = re.compile(r"^(?:learner \[\s*[\d.]+s\]: |worker \S+: )?(error: .*)$")

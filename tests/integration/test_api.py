@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 
 import gymnasium as gym
 import numpy as np
@@ -79,8 +80,10 @@ def test_train_refuses_user_errors_before_starting_anything(tmp_path):
         train("CartPole-v1", envs_per_env=4, run_dir=str(tmp_path / "a"))
     with pytest.raises(UserError, match="--lr must be > 0"):
         train("CartPole-v1", lr=-1.0, run_dir=str(tmp_path / "b"))
-    with pytest.raises(UserError, match="cannot be imported by the worker processes"):
-        train(lambda: gym.make("CartPole-v1"), run_dir=str(tmp_path / "c"))
+    lock = threading.Lock()  # a lambda travels by value, but not what cannot be pickled
+    with pytest.raises(UserError, match="cannot reach the worker processes: cloudpickle could "
+                                        "not pickle it .*lock"):
+        train(lambda: (lock, gym.make("CartPole-v1"))[1], run_dir=str(tmp_path / "c"))
     with pytest.raises(UserError, match="--algo must be one of"):
         train("CartPole-v1", "nope", run_dir=str(tmp_path / "d"))
     with pytest.raises(UserError, match="not a gymnasium id|cannot import|no family|has no"):
@@ -102,3 +105,17 @@ def test_the_readme_python_example_runs_as_written(tmp_path):
     assert float(lines["greedy episode return"]) >= 200
     runs = list((tmp_path / "runs").iterdir())
     assert len(runs) == 1 and json.loads((runs[0] / "summary.json").read_text())["solved"]
+
+
+def test_train_from_python_c_ships_a_lambda_env_by_value(tmp_path):
+    code = ("import gymnasium as gym\nfrom a3c import train\n"
+            "r = train(lambda: gym.make('CartPole-v1'), total_steps=4000, "
+            f"run_dir={str(tmp_path / 'run')!r})\n"
+            "print('env', r.summary['env'], 'steps', r.summary['env_steps'])\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, cwd=tmp_path,
+                          env={**os.environ, "A3C_CACHE": str(tmp_path / "cache")})
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    words = proc.stdout.split()
+    assert words[1].startswith(f"pickle:{tmp_path / 'cache' / 'envs'}/")
+    assert int(words[3]) >= 4000
