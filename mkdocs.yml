@@ -69,6 +69,7 @@ nav:
       - Resume, faults and security: guides/faults-security.md
       - Configuration and tuning: guides/tuning.md
       - Watch, record and plot: guides/watch-record-plot.md
+      - Export a policy (ONNX, TorchScript): guides/export.md
       - Troubleshooting: guides/troubleshooting.md
   - Reference:
       - Settings: reference/settings.md

@@ -36,6 +36,11 @@ SyncVectorEnv otherwise, an
 AsyncVectorEnv (one process per copy) for stable-retro, which allows one emulator per process
 (also for a ``module:Factory`` env around a retro emulator, or one whose metadata has
 ``"one_per_process": True``).
+Dict and Tuple observations (nested too) are packed into one flat array per step
+(``envs.spaces.PackedBox``: ``env_info`` gives that space, ``make_vec_env`` packs), which
+the model unpacks by key; an env with sb3-contrib's ``action_masks()`` gets its mask as the
+observation's ``"action_mask"`` key.
+
 Each env of a SyncVectorEnv or AsyncVectorEnv is guarded (``envs.wrappers.EnvGuard``): one
 that raises or returns NaN is made again and its episode dropped, with ``info["env_error"]``
 saying why; the family's own vector envs (EnvPool, gymnasium's native ones) are not.
@@ -55,6 +60,14 @@ from gymnasium.vector import AutoresetMode
 
 from a3c.errors import UserError
 from envs.families import FAMILIES, Family, family_for
+from envs.spaces import (
+    STRUCTURED,
+    ActionMaskObservation,
+    PackObservations,
+    has_action_masks,
+    has_mask,
+    packed,
+)
 from envs.wrappers import EnvFault, EnvGuard
 
 # isort: off
@@ -123,9 +136,12 @@ def make_env(spec: str, training: bool = True, **kwargs: Any) -> gym.Env:
     """One env for ``spec`` with its family's standard preprocessing."""
     fam = check_spec(spec)
     try:
-        return fam.make(spec, training=training, **kwargs)
+        env = fam.make(spec, training=training, **kwargs)
     except (TypeError, ValueError, gym.error.Error) as e:
         raise bad_kwargs(spec, kwargs, e) from None
+    if has_action_masks(env) and not has_mask(env.observation_space):
+        env = ActionMaskObservation(env)  # sb3-contrib's action_masks(): the mask as a key
+    return env
 
 
 def make_vec_env(spec: str, num_envs: int, env_kwargs: dict[str, Any] | None = None,
@@ -155,6 +171,8 @@ def make_vec_env(spec: str, num_envs: int, env_kwargs: dict[str, Any] | None = N
     mode = venv.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
     if mode != AutoresetMode.NEXT_STEP:
         raise RuntimeError(f"{spec}: vector env autoresets in {mode}, expected NEXT_STEP")
+    if isinstance(venv.single_observation_space, STRUCTURED):
+        venv = PackObservations(venv)  # one array per step (envs.spaces)
     venv.metadata = {**venv.metadata,
                      "episode_stats": "info" if fam.records_episodes else "rewards"}
     return venv
@@ -171,7 +189,7 @@ def env_info(spec: str, env_kwargs: dict[str, Any] | None = None) -> EnvInfo:
     env = make_env(spec, **(env_kwargs or {}))
     try:
         s = env.spec or env.unwrapped.spec  # the outer spec has the TimeLimit make applied
-        return EnvInfo(env.observation_space, env.action_space,
+        return EnvInfo(packed(env.observation_space), env.action_space,
                        s.reward_threshold if s is not None else None,
                        s.max_episode_steps if s is not None else None,
                        frame_stack(spec, env_kwargs), reward_range(spec, env, env_kwargs))

@@ -31,6 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 from a3c.errors import UserError
+from envs.spaces import MASK_KEY, empty_segment, has_mask, mask_segments
 
 _CV2: Any = None
 
@@ -119,6 +120,8 @@ class EnvGuard(gym.Wrapper):
             signal.signal(signal.SIGALRM, _alarm)
         super().__init__(make())
         self.float_obs = has_floats(self.env.observation_space)  # else no NaN to look for
+        self.segments = (mask_segments(self.env.action_space)
+                         if has_mask(self.env.observation_space) else None)
         self.last_obs: Any = None
         self.in_a_row = 0
         self.remade = 0
@@ -160,6 +163,9 @@ class EnvGuard(gym.Wrapper):
                 why = f"no answer within --env-step-timeout {self.timeout:g}s (in reset)"
             except Exception as e:
                 why = fault_line(e, "reset")
+            if not why and self.segments is not None \
+                    and empty_segment(obs[MASK_KEY], self.segments):
+                why = "an action mask that allows no action (in reset)"
             if not why:
                 self.last_obs = obs
                 return obs, info
@@ -184,6 +190,8 @@ class EnvGuard(gym.Wrapper):
                 why = "a reward of NaN or Inf (in step)"
             elif self.float_obs and nonfinite(obs):
                 why = "an observation holding NaN or Inf (in step)"
+            elif self.segments is not None and empty_segment(obs[MASK_KEY], self.segments):
+                why = "an action mask that allows no action (in step)"
         except StepTimeout:
             why = f"no answer within --env-step-timeout {self.timeout:g}s (in step)"
         except Exception as e:

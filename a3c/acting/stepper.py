@@ -32,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from a3c.nn.models import Model, State
+from a3c.nn.models import MASKED, Model, State
 from a3c.nn.normalize import NormDelta
 from a3c.wire.protocol import Episode
 
@@ -164,9 +164,16 @@ def success_of(info: dict, i: int) -> bool | None:
 
 
 def epsilon_greedy(q: torch.Tensor, eps: float, rng: np.random.Generator) -> np.ndarray:
-    """The best action by ``q`` [N, A], replaced by a uniform one with probability ``eps``."""
+    """The best action by ``q`` [N, A], replaced by a uniform one with probability ``eps``
+    (uniform over the actions an action mask allows: those not valued MASKED)."""
     best = q.argmax(-1).numpy()
     explore = np.less(rng.random(best.shape[0]), eps)
     if not explore.any():
         return best
-    return np.where(explore, rng.integers(0, q.shape[-1], size=best.shape[0]), best)
+    values = q.numpy()
+    allowed = values > MASKED / 2
+    if allowed.all():
+        return np.where(explore, rng.integers(0, q.shape[-1], size=best.shape[0]), best)
+    # a uniform draw among each row's allowed actions: the argmax of random keys over them
+    keys = np.where(allowed, rng.random(values.shape), -1.0)
+    return np.where(explore, keys.argmax(-1), best)

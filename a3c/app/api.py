@@ -39,6 +39,7 @@ from a3c.errors import UserError
 from a3c.runs.folder import read_json
 from envs import env_info, make_env
 from envs.custom import pickled_spec
+from envs.spaces import PackedBox
 
 
 class TrainError(RuntimeError):
@@ -224,10 +225,12 @@ class Policy:
         axis than the observation space), and the next state. Pass the returned state back
         with the next observation of the same episode, and None (or ``initial_state``) at
         the start of a new one. ``deterministic`` takes the most likely action (dqn and
-        qlearn always do)."""
+        qlearn always do). A Dict or Tuple observation is given as the env returns it (a
+        batch: each leaf with a leading axis); an action mask in it is respected."""
         import torch  # start-up cost: torch, for a policy acting in this process only
 
-        arr = np.asarray(obs)
+        space = self.observation_space
+        arr = space.pack(obs) if isinstance(space, PackedBox) else np.asarray(obs)
         expected = tuple(self.observation_space.shape or ())
         single = arr.shape == expected
         batch = arr[None] if single else arr

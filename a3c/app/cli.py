@@ -256,6 +256,22 @@ def _play_parser(sub: Any) -> None:
     p.set_defaults(func=cmd_play)
 
 
+def _export_parser(sub: Any) -> None:
+    p = sub.add_parser("export", help="write a trained policy as ONNX or TorchScript",
+                       description="Write one batched step of a checkpoint's policy as an "
+                                   "ONNX model (onnxruntime, TensorRT, a browser) and/or a "
+                                   "TorchScript module (libtorch): the observation (or one "
+                                   "input per key of a Dict observation, the action mask "
+                                   "included) and the LSTM state in; logits, or mean and "
+                                   "log_std, or q_values, the value and the next state out.")
+    p.add_argument("--checkpoint", required=True, metavar="PATH",
+                   help="a checkpoint file, a checkpoints folder or a run folder")
+    p.add_argument("--onnx", metavar="FILE.onnx", help="write an ONNX model here")
+    p.add_argument("--torchscript", metavar="FILE.pt", help="write a TorchScript module here")
+    p.add_argument("--env", default=None, help="env spec (default: the run's)")
+    p.set_defaults(func=cmd_export)
+
+
 def _plot_parser(sub: Any) -> None:
     p = sub.add_parser("plot", help="plot learning curves of run folders",
                        description="Learning curves from episodes.csv: each training "
@@ -310,6 +326,7 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     _config_parser(sub, argv)
     _eval_parser(sub)
     _play_parser(sub)
+    _export_parser(sub)
     _plot_parser(sub)
     _envs_parser(sub)
     _keys_parser(sub)
@@ -397,6 +414,19 @@ def cmd_play(ns: argparse.Namespace) -> int:
         print(f"video: {ns.video}")
     if ns.picture:
         print(f"picture: {ns.picture}")
+    return 0
+
+
+def cmd_export(ns: argparse.Namespace) -> int:
+    from a3c.app.export import export  # start-up cost: torch
+    from a3c.nn.models import configure_torch
+
+    configure_torch()
+    step = export(ns.checkpoint, onnx=ns.onnx, torchscript=ns.torchscript, env=ns.env)
+    shown = ", ".join(step.input_names()) + " -> " + ", ".join(step.output_names())
+    for path in (ns.onnx, ns.torchscript):
+        if path:
+            print(f"wrote {path} ({shown})")
     return 0
 
 

@@ -29,6 +29,7 @@ from a3c.config.schema import ACTIVATIONS, CNN_KINDS, PIXEL_NORMS, TrainConfig
 from a3c.errors import UserError
 from a3c.nn.heads import HEAD_SPACES, ActionHead, head_kind, init_linear, make_head
 from a3c.nn.normalize import RunningNorm
+from envs.spaces import Leaf, PackedBox, mask_segments
 
 State = tuple[torch.Tensor, torch.Tensor] | None
 
@@ -170,12 +171,67 @@ def cnn_kind(obs_space: gym.Space, cnn: str = "auto") -> str:
     return "minatar" if min(h, w) < 36 else "a3c"
 
 
+class StructuredEncoder(Encoder):
+    """A packed Dict or Tuple observation (envs.spaces.PackedBox): each leaf encoded by its
+    kind (an image through the CNN, a vector as it is, Discrete and MultiDiscrete one-hot, a
+    MultiBinary as it is; the action mask not at all), concatenated, then the MLP (the
+    observation layout of stable-baselines3's CombinedExtractor)."""
+
+    def __init__(self, space: PackedBox, hidden: list[int], activation: type[nn.Module],
+                 cnn: str, pixel_norm: str):
+        super().__init__()
+        self.leaves = [leaf for leaf in space.leaves if leaf.kind != "mask"]
+        if not self.leaves:
+            raise UserError(f"observation space {space.structure} holds only the action mask")
+        self.cnns = nn.ModuleDict()
+        width = 0
+        for leaf in self.leaves:
+            if leaf.kind == "image":
+                kind = cnn_kind(gym.spaces.Box(0, 1, leaf.shape), cnn)
+                encoder = CNNEncoder(leaf.shape, kind, leaf.high, pixel_norm)
+                self.cnns[leaf.name.replace(".", "__")] = encoder
+                width += encoder.out_dim
+            else:
+                width += sum(leaf.sizes) if leaf.kind in ("discrete", "multidiscrete") \
+                    else leaf.size
+        self.mlp = MLPEncoder(width, hidden, activation)
+        self.out_dim = self.mlp.out_dim
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        parts = []
+        for leaf in self.leaves:
+            x = obs[:, leaf.offset:leaf.offset + leaf.size]
+            if leaf.kind == "image":
+                parts.append(self.cnns[leaf.name.replace(".", "__")](
+                    x.reshape(x.shape[0], *leaf.shape)))
+            elif leaf.kind in ("discrete", "multidiscrete"):
+                for i, (n, start) in enumerate(zip(leaf.sizes, leaf.starts, strict=True)):
+                    ids = (x[:, i].long() - start).clamp(0, n - 1)
+                    parts.append(nn.functional.one_hot(ids, n).float())
+            else:
+                parts.append(x.float())
+        return self.mlp(torch.cat(parts, -1))
+
+
+MASKED = -1e9  # the logit (or action value) of an action the mask forbids: never chosen
+
+
+def apply_mask(scores: torch.Tensor, obs: torch.Tensor, mask: Leaf | None) -> torch.Tensor:
+    """``scores`` [B, A] with the actions the observations' mask forbids set to MASKED."""
+    if mask is None:
+        return scores
+    allowed = obs[:, mask.offset:mask.offset + mask.size] > 0.5
+    return scores.masked_fill(~allowed, MASKED)
+
+
 def make_encoder(obs_space: gym.Space, hidden: list[int],
                  activation: type[nn.Module] = nn.Tanh, cnn: str = "auto",
                  pixel_norm: str = "scale") -> Encoder:
     """The encoder for an observation space."""
     if isinstance(obs_space, gym.spaces.Discrete):
         return OneHotEncoder(int(obs_space.n), hidden, activation)
+    if isinstance(obs_space, PackedBox):
+        return StructuredEncoder(obs_space, hidden, activation, cnn, pixel_norm)
     if is_image(obs_space):
         assert isinstance(obs_space, gym.spaces.Box)
         kind = cnn_kind(obs_space, cnn)
@@ -212,9 +268,11 @@ class ActorCritic(nn.Module):
     greedy_only = False
 
     def __init__(self, encoder: Encoder, head: Callable[[int], ActionHead], lstm_size: int = 0,
-                 value_encoder: Encoder | None = None, norm: RunningNorm | None = None):
+                 value_encoder: Encoder | None = None, norm: RunningNorm | None = None,
+                 mask: Leaf | None = None):
         super().__init__()
         self.norm = norm
+        self.mask = mask  # the observation's action mask, applied to the policy's logits
         if value_encoder is not None and lstm_size:
             raise UserError("a separate value network (--no-shared-encoder) has no LSTM "
                             "variant here; drop --lstm or share the encoder")
@@ -248,15 +306,17 @@ class ActorCritic(nn.Module):
 
     def step(self, obs: torch.Tensor, state: State) -> tuple[torch.Tensor, torch.Tensor, State]:
         """One time step for a batch of envs: scores [N, P] (the head's distribution
-        parameters: logits for discrete actions), value [N], next state."""
-        obs = _normalized(self.norm, obs)
+        parameters: logits for discrete actions, forbidden ones at MASKED), value [N], next
+        state."""
+        raw, obs = obs, _normalized(self.norm, obs)
         x = self.encoder(obs)
         if self.core is not None:
             assert state is not None
             h, c = self.core(x, state)
             x, state = h, (h, c)
         v = x if self.value_encoder is None else self.value_encoder(obs)
-        return self.policy.scores(x), self.value(v).squeeze(-1), state
+        return (apply_mask(self.policy.scores(x), raw, self.mask), self.value(v).squeeze(-1),
+                state)
 
     def act(self, scores: torch.Tensor, greedy: bool = False) -> np.ndarray:
         """Actions as stored [N, *action_shape]: sampled, or the mode when ``greedy``."""
@@ -277,8 +337,8 @@ class ActorCritic(nn.Module):
         if self.core is None:
             logits, value, _ = self.step(obs.reshape(t_len * n, *obs.shape[2:]), None)
             return logits.reshape(t_len, n, -1), value.reshape(t_len, n)
-        flat = _normalized(self.norm, obs.reshape(t_len * n, *obs.shape[2:]))
-        x = self.encoder(flat).reshape(t_len, n, -1)
+        raw = obs.reshape(t_len * n, *obs.shape[2:])
+        x = self.encoder(_normalized(self.norm, raw)).reshape(t_len, n, -1)
         assert state is not None
         h, c = state
         outs = []
@@ -288,7 +348,8 @@ class ActorCritic(nn.Module):
             k = keep[t].unsqueeze(-1)
             h, c = h * k, c * k
         y = torch.stack(outs).reshape(t_len * n, -1)
-        return (self.policy.scores(y).reshape(t_len, n, -1), self.value(y).reshape(t_len, n))
+        scores = apply_mask(self.policy.scores(y), raw, self.mask)
+        return scores.reshape(t_len, n, -1), self.value(y).reshape(t_len, n)
 
 
 class QNetwork(nn.Module):
@@ -300,9 +361,10 @@ class QNetwork(nn.Module):
     to_env = staticmethod(_same)
 
     def __init__(self, encoder: Encoder, n_actions: int, dueling: bool = False,
-                 norm: RunningNorm | None = None):
+                 norm: RunningNorm | None = None, mask: Leaf | None = None):
         super().__init__()
         self.norm = norm
+        self.mask = mask  # the observation's action mask: forbidden actions valued MASKED
         self.encoder = encoder
         self.dueling = dueling
         self.head = init_linear(nn.Linear(encoder.out_dim, n_actions), 1.0)
@@ -313,7 +375,7 @@ class QNetwork(nn.Module):
         q = self.head(x)
         if self.state_value is not None:
             q = self.state_value(x) + q - q.mean(-1, keepdim=True)
-        return q
+        return apply_mask(q, obs, self.mask)
 
     def initial_state(self, n: int) -> State:
         return None
@@ -359,7 +421,15 @@ def running_norm(cfg: TrainConfig, obs_space: gym.Space) -> RunningNorm | None:
     if m.norm_obs and not (isinstance(obs_space, gym.spaces.Box) and not is_image(obs_space)):
         raise UserError(f"--norm-obs normalizes vector observations, not {obs_space} (pixels "
                         "are scaled inside the model; see --pixel-norm)")
-    return RunningNorm(tuple(obs_space.shape or ()), m.norm_obs, m.norm_reward)
+    slots = None
+    if isinstance(obs_space, PackedBox):  # only the vector leaves of a Dict or Tuple
+        slots = np.zeros(obs_space.shape, dtype=bool)
+        for leaf in obs_space.leaves:
+            if leaf.kind == "box":
+                slots[leaf.offset:leaf.offset + leaf.size] = True
+        if m.norm_obs and not slots.any():
+            raise UserError(f"--norm-obs normalizes vector observations; {obs_space} has none")
+    return RunningNorm(tuple(obs_space.shape or ()), m.norm_obs, m.norm_reward, slots)
 
 
 def actor_critic(obs_space: gym.Space, action_space: gym.Space, *, hidden: list[int],
@@ -377,7 +447,17 @@ def actor_critic(obs_space: gym.Space, action_space: gym.Space, *, hidden: list[
                          squash=squash, log_std_init=log_std_init)
 
     return ActorCritic(make_encoder(obs_space, hidden, act, cnn, pixel_norm), head,
-                       lstm_size if lstm else 0, value_encoder, norm)
+                       lstm_size if lstm else 0, value_encoder, norm,
+                       mask_leaf(obs_space, action_space))
+
+
+def mask_leaf(obs_space: gym.Space, action_space: gym.Space) -> Leaf | None:
+    """The action-mask leaf of a packed observation space, checked against the actions."""
+    mask = obs_space.mask if isinstance(obs_space, PackedBox) else None
+    if mask is not None and mask.size != sum(mask_segments(action_space)):
+        raise UserError(f"the observation's action_mask has {mask.size} entries; actions "
+                        f"{action_space} need {sum(mask_segments(action_space))}")
+    return mask
 
 
 def _n_actions(algo: str, action_space: gym.Space) -> int:
@@ -408,7 +488,7 @@ def q_network_model(cfg: TrainConfig, obs_space: gym.Space, action_space: gym.Sp
         raise UserError(f"{cfg.algo} has no recurrent variant here; drop --lstm")
     return QNetwork(make_encoder(obs_space, m.hidden, nn.ReLU, m.cnn, m.pixel_norm),
                     _n_actions(cfg.algo, action_space), cfg.dqn.dueling,
-                    running_norm(cfg, obs_space))
+                    running_norm(cfg, obs_space), mask_leaf(obs_space, action_space))
 
 
 def q_table_model(cfg: TrainConfig, obs_space: gym.Space, action_space: gym.Space) -> QTable:

@@ -83,9 +83,13 @@ class RunningNorm(nn.Module):
     """The merged statistics inside a model: observation mean and variance (``obs_shape``)
     and the discounted return's variance, as parameters no loss reaches; counts as buffers."""
 
-    def __init__(self, obs_shape: tuple[int, ...], norm_obs: bool, norm_reward: bool):
+    def __init__(self, obs_shape: tuple[int, ...], norm_obs: bool, norm_reward: bool,
+                 slots: np.ndarray | None = None):
         super().__init__()
         self.obs_shape = obs_shape
+        # a packed Dict or Tuple observation: only these slots (its vector leaves) are
+        # normalized; images, one-hot ids and the action mask pass as they are
+        self.slots: torch.Tensor | None = None if slots is None else torch.from_numpy(slots)
         self.norm_obs, self.norm_reward = norm_obs, norm_reward
         if norm_obs:
             self.obs_mean = nn.Parameter(torch.zeros(obs_shape))
@@ -100,8 +104,10 @@ class RunningNorm(nn.Module):
         if not self.norm_obs:
             return obs
         mean, var = self.obs_mean.detach(), self.obs_var.detach()
-        x = (obs.float() - mean) / torch.sqrt(var + NORM_EPS)
-        return x.clamp(-NORM_CLIP, NORM_CLIP)
+        x = ((obs.float() - mean) / torch.sqrt(var + NORM_EPS)).clamp(-NORM_CLIP, NORM_CLIP)
+        if self.slots is not None:
+            x = torch.where(self.slots.to(x.device), x, obs.float())
+        return x
 
     def reward_scale(self) -> float:
         """What rewards are multiplied by before the loss sees them."""

@@ -148,18 +148,33 @@ def readme_command_with(needle: str) -> list[str]:
 def test_readme_custom_env_example_learns_as_the_readme_says(tmp_path):
     """The README's corridor.py, saved as a reader would, trains with the README's command
     (from the folder holding the file) until its stop rule says solved."""
-    (tmp_path / "corridor.py").write_text(readme_files()["corridor.py"])
-    words = readme_command_with("corridor:Corridor")
+    summary = run_saved_example(tmp_path, "corridor.py", "corridor:Corridor",
+                                "--total-steps", "500000")
+    assert summary["solved"], summary
+
+
+def run_saved_example(tmp_path, file: str, spec: str, *extra: str) -> dict:
+    """Save a page's ``file`` as a reader would and run the page's launch command for
+    ``spec`` from its folder; the run's summary."""
+    (tmp_path / file).write_text(readme_files()[file])
+    words = readme_command_with(spec)
     assert words[0] == "launch"
     run_dir = tmp_path / "run"
     proc = subprocess.run(
         [sys.executable, "-m", "a3c.app.cli", *words, "--plain", "--run-dir", str(run_dir),
-         "--bind", f"tcp://127.0.0.1:{free_port()}", "--total-steps", "500000"],
+         "--bind", f"tcp://127.0.0.1:{free_port()}", *extra],
         capture_output=True, text=True, timeout=300, cwd=tmp_path,
         env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["solved"], summary
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+@pytest.mark.slow
+def test_the_dict_env_with_a_mask_example_learns_as_the_manual_says(tmp_path):
+    """docs/get-started/own-env.md's pick_env.py (a Dict observation with an action mask)
+    trains with the page's command, no wrapper, until solved."""
+    summary = run_saved_example(tmp_path, "pick_env.py", "pick_env:Pick", "--seed", "1")
+    assert summary["solved"] and summary["eval_return_mean"] >= 8.0, summary
 
 
 def test_readme_retro_wrappers_example_builds_airstriker(tmp_path, monkeypatch):
