@@ -5,13 +5,14 @@ and ``workers``, then ``acting``, then ``nn``, ``runs`` and ``losses``, then ``c
 
 from typing import Any
 
-__all__ = ["train", "load_policy"]
+__all__ = ["train", "load_policy", "tune"]
 
 
 def __getattr__(name: str) -> Any:
-    """``from a3c import train, load_policy`` (imported on first use: the CLI's light
+    """``from a3c import train, load_policy, tune`` (imported on first use: the CLI's light
     modules, which import this package, stay free of torch)."""
-    if name in ("train", "load_policy", "Policy", "TrainResult", "TrainError"):
+    if name in ("train", "load_policy", "tune", "Policy", "TrainResult", "TuneResult",
+                "TrainError"):
         from a3c.app import api  # start-up cost: the CLI's light modules import this package
 
         return getattr(api, name)

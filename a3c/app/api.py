@@ -246,6 +246,41 @@ class Policy:
         return (actions[0] if single else actions), next_state
 
 
+@dataclass
+class TuneResult:
+    """What a study found: its best trial's mean final evaluation and settings, the config
+    file holding them (``launch --config``), and the Optuna study itself."""
+
+    value: float
+    params: dict[str, Any]
+    config: Path
+    study: Any = field(repr=False)
+
+
+def tune(env: str = "CartPole-v1", algo: str = "a3c", *, trials: int = 20, seeds: int = 1,
+         total_steps: int = 100_000, verbose: bool = False, **options: Any) -> TuneResult:
+    """Search ``algo``'s hyperparameters on ``env`` as ``a3c tune`` does (``options``: its
+    flags by their names, ``storage=``, ``study_name=``, ``parallel=``, ``space=``,
+    ``pruner=``, ...) and return the best trial. The lines of the study are printed with
+    ``verbose``."""
+    from a3c.app.tune import TuneOptions, study  # start-up cost: optuna
+
+    known = set(TuneOptions.__dataclass_fields__) - {"env", "algo", "log"}
+    for name in options:
+        if name not in known:
+            raise UserError(f"tune() got an unknown option {name!r}"
+                            f"{did_you_mean(name, known)}; the options are a3c tune's flags")
+    opts = TuneOptions(env=env_spec(env), algo=algo, trials=trials, seeds=seeds,
+                       total_steps=total_steps, **options,
+                       log=print if verbose else (lambda text: None))
+    code, tuner = study(opts)
+    try:
+        best = tuner.study.best_trial
+    except ValueError:
+        raise TrainError(f"no trial of study {tuner.name!r} completed (exit {code})") from None
+    return TuneResult(float(best.value), dict(best.params), tuner.output, tuner.study)
+
+
 def load_policy(path: str | Path, env: str | None = None) -> Policy:
     """The policy of a run folder, a ``checkpoints/`` folder, its index.json or a ``.pt``
     file (the newest good checkpoint where there are several). ``env`` evaluates it on
@@ -259,6 +294,6 @@ def load_policy(path: str | Path, env: str | None = None) -> Policy:
     return Policy(model, cfg, Path(file), info.observation_space, info.action_space)
 
 
-__all__ = ["Policy", "TrainError", "TrainResult", "UserError", "env_spec", "load_policy",
-           "train"]
+__all__ = ["Policy", "TrainError", "TrainResult", "TuneResult", "UserError", "env_spec",
+           "load_policy", "train", "tune"]
 

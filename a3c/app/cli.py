@@ -272,6 +272,53 @@ def _export_parser(sub: Any) -> None:
     p.set_defaults(func=cmd_export)
 
 
+def _tune_parser(sub: Any) -> None:
+    p = sub.add_parser("tune", help="search hyperparameters with Optuna, each trial real runs",
+                       description="Search an algorithm's hyperparameters on an env with "
+                                   "Optuna (TPE, a median or hyperband pruner on periodic "
+                                   "evaluations). Each trial is --seeds runs of launch; the "
+                                   "study lives in --storage, which several a3c tune "
+                                   "processes can share; the same command resumes a killed "
+                                   "study. The best trial's settings are written as a config "
+                                   "file for launch --config.")
+    p.add_argument("--env", default="CartPole-v1", help="env spec (default: CartPole-v1)")
+    p.add_argument("--algo", default="a3c", help="algorithm (default: a3c)")
+    p.add_argument("--trials", type=int, default=20,
+                   help="finished (complete or pruned) trials the study ends with (default: 20)")
+    p.add_argument("--seeds", type=int, default=1, help="runs per trial, seeds 1..S (default: 1)")
+    p.add_argument("--total-steps", type=int, default=100_000,
+                   help="env steps of each run (default: 100000)")
+    p.add_argument("--eval-every", type=int, default=0,
+                   help="env steps between a run's evaluations, reported to the pruner "
+                        "(default: a tenth of --total-steps)")
+    p.add_argument("--eval-episodes", type=int, default=10,
+                   help="episodes of each evaluation (default: 10)")
+    p.add_argument("--workers", type=int, default=2, help="workers of each run (default: 2)")
+    p.add_argument("--parallel", type=int, default=1,
+                   help="trials at once in this process (default: 1)")
+    p.add_argument("--storage", default="",
+                   help="an Optuna storage URL (default: sqlite:///STUDY_DIR/study.db)")
+    p.add_argument("--study-name", default="", help="the study's name (default: ALGO-ENV)")
+    p.add_argument("--study-dir", default="",
+                   help="where the trials' run folders go (default: tune/STUDY_NAME)")
+    p.add_argument("--output", default="",
+                   help="the best trial's config file (default: STUDY_DIR/best.yaml)")
+    p.add_argument("--space", default="", metavar="FILE.yaml",
+                   help="a search space file replacing the algorithm's")
+    p.add_argument("--show-space", action="store_true",
+                   help="print the algorithm's search space and exit")
+    p.add_argument("--pruner", choices=["median", "hyperband"], default="median",
+                   help="how trials are pruned (default: median)")
+    p.add_argument("--sampler-seed", type=int, default=None,
+                   help="seed of the TPE sampler (default: none)")
+    p.add_argument("--config", default="",
+                   help="a config file every run takes beneath the trial's settings")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="where each run's processes go: this host, or Ray (launch --backend "
+                        "ray)")
+    p.set_defaults(func=cmd_tune)
+
+
 def _plot_parser(sub: Any) -> None:
     p = sub.add_parser("plot", help="plot learning curves of run folders",
                        description="Learning curves from episodes.csv: each training "
@@ -327,6 +374,7 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     _eval_parser(sub)
     _play_parser(sub)
     _export_parser(sub)
+    _tune_parser(sub)
     _plot_parser(sub)
     _envs_parser(sub)
     _keys_parser(sub)
@@ -428,6 +476,17 @@ def cmd_export(ns: argparse.Namespace) -> int:
         if path:
             print(f"wrote {path} ({shown})")
     return 0
+
+
+def cmd_tune(ns: argparse.Namespace) -> int:
+    from a3c.app.tune import TuneOptions, show_space, tune  # start-up cost: optuna
+
+    if ns.show_space:
+        print(show_space(ns.algo, ns.space or None))
+        return 0
+    fields = {k: v for k, v in vars(ns).items()
+              if k in TuneOptions.__dataclass_fields__ and k != "log"}
+    return tune(TuneOptions(**fields))
 
 
 def cmd_plot(ns: argparse.Namespace) -> int:
