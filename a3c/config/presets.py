@@ -23,7 +23,7 @@ from typing import Any
 import yaml
 
 from a3c.config.algorithms import ALGORITHMS, algorithm
-from a3c.config.settings import SETTINGS, check_value, coerce
+from a3c.config.settings import SETTINGS, Setting, check_value, coerce, did_you_mean
 from envs import FAMILIES, check_spec, family
 
 FOLDER = Path(__file__).with_name("presets")
@@ -37,17 +37,24 @@ def _copy(values: Mapping[str, Any]) -> dict[str, Any]:
             for k, v in values.items()}
 
 
+def setting_read(algo: str, name: str, where: str) -> Setting:
+    """The setting ``name`` of a data file (a preset, a search space) at ``where``;
+    ValueError unless it exists and ``algo`` reads it."""
+    s = SETTINGS.get(name)
+    if s is None:
+        raise ValueError(f"{where} sets {name!r}, which is no setting"
+                         f"{did_you_mean(name, SETTINGS)}")
+    if not algorithm(algo).reads(s.group):
+        raise ValueError(f"{where} sets {name!r}, which {algo} does not read")
+    return s
+
+
 def check_entry(algo: str, key: str, values: Any, where: str) -> None:
     """ValueError unless ``values`` maps settings ``algo`` reads to values they accept."""
     if not isinstance(values, Mapping):
         raise ValueError(f"{where}: {key} must map settings to values")
-    record = algorithm(algo)
     for name, raw in values.items():
-        s = SETTINGS.get(name)
-        if s is None:
-            raise ValueError(f"{where}: {key} sets {name!r}, which is no setting")
-        if not record.reads(s.group):
-            raise ValueError(f"{where}: {key} sets {name!r}, which {algo} does not read")
+        s = setting_read(algo, name, f"{where}: {key}")
         check_value(s, coerce(s, raw))
 
 

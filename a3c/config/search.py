@@ -14,7 +14,8 @@ from typing import Any
 import yaml
 
 from a3c.config.algorithms import algorithm
-from a3c.config.settings import SETTINGS, check_value, coerce, did_you_mean
+from a3c.config.presets import setting_read
+from a3c.config.settings import check_value, coerce
 from a3c.errors import UserError
 
 FOLDER = Path(__file__).with_name("search")
@@ -46,14 +47,12 @@ def parse(algo: str, data: Any, where: str) -> list[Dimension]:
     if not isinstance(data, Mapping) or not data:
         raise UserError(f"{where}: a search space maps settings to {{low, high[, log]}} or "
                         f"{{choices: [...]}}")
-    record = algorithm(algo)
     dims = []
     for name, spec in data.items():
-        s = SETTINGS.get(name)
-        if s is None:
-            raise UserError(f"{where}: {name!r} is no setting{did_you_mean(name, SETTINGS)}")
-        if not record.reads(s.group):
-            raise UserError(f"{where}: {algo} does not read {name!r}")
+        try:
+            s = setting_read(algo, name, where)
+        except ValueError as e:
+            raise UserError(str(e)) from None
         if not isinstance(spec, Mapping) or not (set(spec) == {"choices"} or (
                 {"low", "high"} <= set(spec) <= {"low", "high", "log"})):
             raise UserError(f"{where}: {name} needs {{low, high[, log]}} or {{choices: [...]}}")

@@ -126,7 +126,7 @@ def test_tune_refuses_bad_input_in_one_line(tmp_path):
     bad.write_text(yaml.safe_dump({"epochs": {"choices": [1, 2]}}))
     proc = cli("tune", "--algo", "a3c", "--space", str(bad), "--study-dir", str(tmp_path / "x"))
     assert proc.returncode == 2 and proc.stderr.strip() == (
-        f"error: {bad}: a3c does not read 'epochs'"), proc.stderr
+        f"error: {bad} sets 'epochs', which a3c does not read"), proc.stderr
     proc = cli("tune", "--algo", "a3c", "--show-space")
     assert proc.returncode == 0 and proc.stdout.startswith("lr ")
     proc = cli("tune", "--env", "CartPol-v1", "--study-dir", str(tmp_path / "y"))
