@@ -205,6 +205,8 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
     if reason not in ("interrupted", "checkpoint_failed", "env_error", "rejected"):
         try:
             played = _final_evaluation(run, server)
+        except KeyboardInterrupt:  # a second Ctrl-C or SIGTERM: the evaluation, not the summary
+            log("the final evaluation was interrupted; the summary has none")
         except Exception as e:  # an env that fails here costs the evaluation, not the summary
             log(f"the final evaluation failed, the summary has none: {type(e).__name__}: {e}\n"
                 + traceback.format_exc())

@@ -15,6 +15,7 @@ import torch
 from a3c.acting.episodes import load_model
 from a3c.errors import UserError
 from envs import family, make_env
+from envs.spaces import PackedBox, packed
 
 
 @dataclass
@@ -125,6 +126,7 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
     if render != "human":  # frames drawn off-screen: no display, no SDL complaint about one
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     e = _make_rendering(spec, kwargs, "render_mode" in cfg.env_kwargs)
+    space = packed(e.observation_space)  # a Dict or Tuple observation: packed as in training
     writer = VideoWriter(video, fps) if video else None
     greedy = greedy or model.greedy_only
     out: list[Episode] = []
@@ -139,7 +141,8 @@ def play(checkpoint: str, *, env: str | None = None, episodes: int = 1,
                 writer.add(_frame(e))
             for _ in range(max_steps):
                 with torch.inference_mode():
-                    scores, _, state = model.step(torch.as_tensor(np.asarray(obs)[None]), state)
+                    x = space.pack(obs) if isinstance(space, PackedBox) else np.asarray(obs)
+                    scores, _, state = model.step(torch.as_tensor(x[None]), state)
                 chosen = model.to_env(model.act(scores, greedy))[0]
                 action = chosen.item() if chosen.ndim == 0 else chosen
                 obs, reward, terminated, truncated, info = e.step(action)

@@ -177,6 +177,8 @@ def eval_every(opts: TuneOptions) -> int:
 class Tuner:
     """One ``a3c tune`` process's part of a study."""
 
+    rounds: int  # evaluations a run makes in its budget (the pruner's steps)
+
     def __init__(self, opts: TuneOptions):
         self.opts = opts
         self.optuna = _optuna()
@@ -195,9 +197,13 @@ class Tuner:
             self.url, heartbeat_interval=int(HEARTBEAT_S), grace_period=int(GRACE_S),
             engine_kwargs={"connect_args": {"timeout": 30}} if self.url.startswith("sqlite")
             else {}, **callback)
-        pruner = (optuna.pruners.HyperbandPruner(min_resource=1, max_resource=10)
+        # rl-baselines3-zoo's median pruner, scaled to small studies: no pruning before a
+        # quarter of the trials (at most 5) are finished, nor before a third of the rounds
+        rounds = self.rounds = max(1, opts.total_steps // eval_every(opts))
+        pruner = (optuna.pruners.HyperbandPruner(min_resource=1, max_resource=rounds)
                   if opts.pruner == "hyperband" else
-                  optuna.pruners.MedianPruner(n_startup_trials=1, n_warmup_steps=1))
+                  optuna.pruners.MedianPruner(n_startup_trials=max(1, min(5, opts.trials // 4)),
+                                              n_warmup_steps=rounds // 3))
         sampler = optuna.samplers.TPESampler(seed=opts.sampler_seed)
         self.study = optuna.create_study(study_name=name, storage=storage, sampler=sampler,
                                          pruner=pruner, direction="maximize",
@@ -280,6 +286,10 @@ class Tuner:
                                f"(exit codes {codes}; logs in {runs[0].folder.parent})")
         self.failures = 0
         value = float(sum(finals) / len(finals))
+        # a trial whose runs stopped early (solved) stands at its final value for the rounds
+        # it did not reach, so that later trials are compared with it there too
+        for k in range(reported, self.rounds):
+            trial.report(value, k)
         trial.set_user_attr("finals", finals)
         trial.set_user_attr("env_steps", [s.get("env_steps") for s in summaries if s])
         self.say(trial.number, f"complete {value:.2f}", params)

@@ -164,3 +164,25 @@ def test_resume_auto_needs_a_run_dir(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "--resume auto needs --run-dir" in proc.stderr
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_signal_during_the_final_evaluation_still_writes_the_summary(tmp_path):
+    """Ctrl-C (or a tuner's SIGTERM) while the final evaluation plays: the learner skips the
+    rest of it and writes summary.json all the same."""
+    run_dir = tmp_path / "run"
+    launch = subprocess.Popen(
+        [*PY, "launch", "--workers", "2", "--plain", "--run-dir", str(run_dir),
+         "--target-return", "30", "--eval-episodes", "5000", "--seed", "3"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    try:
+        wait_for(lambda: status_of(run_dir).get("state") == "evaluating", 120,
+                 "the final evaluation")
+        launch.send_signal(signal.SIGTERM)
+        out, _ = launch.communicate(timeout=60)
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["solved"] and summary["stop_reason"] == "target", out
+    assert summary["eval_episodes"] == 0 and summary["final_checkpoint_written"]
+    assert "the final evaluation was interrupted" in (run_dir / "logs" / "learner.log").read_text()

@@ -3,6 +3,7 @@ command, two processes on one study, and the written config run by launch --conf
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -49,13 +50,17 @@ def test_a_study_prunes_writes_a_config_that_launch_runs_and_ranks_its_settings(
     ts = trials(tmp_path)
     assert states(ts).count("COMPLETE") + states(ts).count("PRUNED") == 5
     assert "PRUNED" in states(ts) and "COMPLETE" in states(ts)
-    # once a trial that learns is complete, one that drew the learning rate that cannot learn
-    # is pruned before its run ends (a learning one may be too, by its noise)
-    first_good = min(t.number for t in ts if t.state.name == "COMPLETE"
-                     and t.params["lr"] == 0.02)
-    hopeless = [t for t in ts if t.number > first_good and t.params["lr"] == 1.0e-7]
-    assert hopeless and all(t.state.name == "PRUNED" and len(t.intermediate_values) < 10
-                            for t in hopeless), [(t.number, t.state, t.params) for t in ts]
+    # a pruned trial's run was stopped cleanly (SIGTERM, maybe inside its final evaluation):
+    # a final checkpoint and a summary
+    pruned = [t for t in ts if t.state.name == "PRUNED"]
+    for t in pruned:
+        summary = json.loads((tmp_path / "study" / f"trial-{t.number:04d}" / "seed-1" /
+                              "summary.json").read_text())
+        assert summary["final_checkpoint_written"] and summary["env_steps"] <= 41_000
+    # the trials that drew the learning rate that cannot learn are pruned or rank last
+    best_hopeless = max((t.value or 0.0) for t in ts if t.params["lr"] == 1.0e-7)
+    assert best_hopeless < min(t.value for t in ts if t.state.name == "COMPLETE"
+                               and t.params["lr"] == 0.02)
     best = yaml.safe_load((tmp_path / "best.yaml").read_text())
     assert best["env"] == "CartPole-v1" and best["algo"] == "a3c" and best["lr"] == 0.02
     complete = [t for t in ts if t.state.name == "COMPLETE"]

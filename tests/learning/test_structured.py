@@ -34,6 +34,11 @@ def test_a_structured_env_with_a_mask_is_learned_and_no_masked_action_is_taken(
     assert s["solved"] and s["eval_return_mean"] >= 8.0, s
     returns = [float(r["return"]) for r in csv.DictReader((run_dir / "episodes.csv").open())]
     assert len(returns) >= 500 and min(returns) >= 0.0  # not one masked action in training
+    # a3c play steps the env's own dicts (a masked action would cost -10)
+    played = cli("play", "--checkpoint", str(run_dir), "--episodes", "3", timeout=120)
+    assert played.returncode == 0, played.stderr
+    assert [float(line.split()[3]) >= 0 for line in played.stdout.splitlines()
+            if line.startswith("episode ")] == [True] * 3
     # the Python API acts on the dict the env returns, within its mask
     policy = load_policy(run_dir)
     env = policy.make_env()
