@@ -136,3 +136,18 @@ def test_tune_refuses_bad_input_in_one_line(tmp_path):
     assert proc.returncode == 0 and proc.stdout.startswith("lr ")
     proc = cli("tune", "--env", "CartPol-v1", "--study-dir", str(tmp_path / "y"))
     assert proc.returncode == 2 and "CartPol-v1" in proc.stderr
+
+
+def test_the_python_api_runs_a_study_and_returns_its_best_trial(tmp_path):
+    from a3c import tune
+
+    space = tmp_path / "space.yaml"
+    space.write_text(yaml.safe_dump({"lr": {"choices": [0.02]}}))
+    result = tune("CartPole-v1", "a3c", trials=2, total_steps=20_000, eval_episodes=3,
+                  space=str(space), study_dir=str(tmp_path / "study"),
+                  storage=f"sqlite:///{tmp_path / 'api.db'}", study_name="api")
+    assert result.params == {"lr": 0.02} and result.value > 0
+    assert yaml.safe_load(result.config.read_text())["lr"] == 0.02
+    assert len(result.study.trials) == 2
+    with pytest.raises(Exception, match="unknown option 'trails'.*did you mean trials"):
+        tune("CartPole-v1", "a3c", trails=2)
