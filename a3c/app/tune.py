@@ -28,6 +28,7 @@ import csv
 import json
 import math
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -50,6 +51,7 @@ GRACE_S = 15.0  # a trial silent this long is failed and retried (its process is
 POLL_S = 0.5
 STOP_GRACE_S = 30.0  # a pruned run's time to checkpoint and stop before it is killed
 FAILURES_IN_A_ROW = 3  # trials whose runs all failed before the study stops
+OPEN_TRIES = 10  # attempts to open a study whose database another process is making
 
 
 @dataclass
@@ -188,6 +190,28 @@ class Tuner:
         self.folder = Path(opts.study_dir or Path("tune") / name)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.url = opts.storage or f"sqlite:///{(self.folder / 'study.db').resolve()}"
+        self.study = self._open(opts, name)
+        self._check_study()
+        self.lock = threading.Lock()
+        self.output = Path(opts.output or self.folder / "best.yaml")  # the best trial's config
+        self.failures = 0  # trials in a row whose runs ended without a final evaluation
+        self.fatal = ""
+
+    def _open(self, opts: TuneOptions, name: str) -> Any:
+        """The study, made or loaded. Processes that start together on a new database race
+        to make its tables (one gets "table ... already exists"): the loser tries again."""
+        import sqlalchemy.exc  # optuna's own dependency
+
+        for attempt in range(OPEN_TRIES):
+            try:
+                return self._create(opts, name)
+            except (sqlalchemy.exc.OperationalError, sqlalchemy.exc.IntegrityError):
+                if attempt == OPEN_TRIES - 1:
+                    raise
+                time.sleep(0.2 + 0.3 * random.random())
+        raise AssertionError("unreachable")
+
+    def _create(self, opts: TuneOptions, name: str) -> Any:
         optuna = self.optuna
         retry = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", None)
         callback = ({"heartbeat_stale_trial_callback": retry(max_retry=3)} if retry else
@@ -205,14 +229,8 @@ class Tuner:
                   optuna.pruners.MedianPruner(n_startup_trials=max(1, min(5, opts.trials // 4)),
                                               n_warmup_steps=rounds // 3))
         sampler = optuna.samplers.TPESampler(seed=opts.sampler_seed)
-        self.study = optuna.create_study(study_name=name, storage=storage, sampler=sampler,
-                                         pruner=pruner, direction="maximize",
-                                         load_if_exists=True)
-        self._check_study()
-        self.lock = threading.Lock()
-        self.output = Path(opts.output or self.folder / "best.yaml")  # the best trial's config
-        self.failures = 0  # trials in a row whose runs ended without a final evaluation
-        self.fatal = ""
+        return optuna.create_study(study_name=name, storage=storage, sampler=sampler,
+                                   pruner=pruner, direction="maximize", load_if_exists=True)
 
     def _check_study(self) -> None:
         """A study is one (env, algorithm) search: another's name is refused."""
