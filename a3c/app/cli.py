@@ -309,6 +309,9 @@ def _tune_parser(sub: Any) -> None:
                    help="print the algorithm's search space and exit")
     p.add_argument("--pruner", choices=["median", "hyperband"], default="median",
                    help="how trials are pruned (default: median)")
+    p.add_argument("--prune-warmup", type=int, default=-1,
+                   help="evaluations a trial makes before the median pruner may stop it "
+                        "(default: a third of a run's evaluations)")
     p.add_argument("--sampler-seed", type=int, default=None,
                    help="seed of the TPE sampler (default: none)")
     p.add_argument("--config", default="",

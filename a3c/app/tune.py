@@ -71,6 +71,7 @@ class TuneOptions:
     output: str = ""
     space: str = ""
     pruner: str = "median"
+    prune_warmup: int = -1  # evaluations before a trial may be pruned (-1: a third of them)
     sampler_seed: int | None = None
     config: str = ""  # a --config file every run takes beneath the trial's settings
     backend: str = "local"
@@ -227,7 +228,8 @@ class Tuner:
         pruner = (optuna.pruners.HyperbandPruner(min_resource=1, max_resource=rounds)
                   if opts.pruner == "hyperband" else
                   optuna.pruners.MedianPruner(n_startup_trials=max(1, min(5, opts.trials // 4)),
-                                              n_warmup_steps=rounds // 3))
+                                              n_warmup_steps=rounds // 3
+                                              if opts.prune_warmup < 0 else opts.prune_warmup))
         sampler = optuna.samplers.TPESampler(seed=opts.sampler_seed)
         return optuna.create_study(study_name=name, storage=storage, sampler=sampler,
                                    pruner=pruner, direction="maximize", load_if_exists=True)

@@ -44,7 +44,8 @@ def states(ts) -> list[str]:
 
 
 def test_a_study_prunes_writes_a_config_that_launch_runs_and_ranks_its_settings(tmp_path):
-    proc = cli(*tune_args(tmp_path, "--trials", "5", "--sampler-seed", "3",
+    # (pruning from the second evaluation: the hopeless 40k-step runs make only a few)
+    proc = cli(*tune_args(tmp_path, "--trials", "5", "--sampler-seed", "3", "--prune-warmup", "1",
                           "--output", str(tmp_path / "best.yaml")), timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     ts = trials(tmp_path)
