@@ -206,6 +206,9 @@ class Tuner:
         for attempt in range(OPEN_TRIES):
             try:
                 return self._create(opts, name)
+            except (sqlalchemy.exc.ArgumentError, sqlalchemy.exc.NoSuchModuleError,
+                    ModuleNotFoundError) as e:  # a URL no driver here takes: the user's
+                raise UserError(f"--storage {self.url}: {e}") from None
             except (sqlalchemy.exc.OperationalError, sqlalchemy.exc.IntegrityError):
                 if attempt == OPEN_TRIES - 1:
                     raise

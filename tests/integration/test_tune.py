@@ -137,6 +137,9 @@ def test_tune_refuses_bad_input_in_one_line(tmp_path):
     assert proc.returncode == 0 and proc.stdout.startswith("lr ")
     proc = cli("tune", "--env", "CartPol-v1", "--study-dir", str(tmp_path / "y"))
     assert proc.returncode == 2 and "CartPol-v1" in proc.stderr
+    proc = cli("tune", "--storage", "nonsense://x", "--study-dir", str(tmp_path / "z"))
+    assert proc.returncode == 2 and proc.stderr.strip().startswith(
+        "error: --storage nonsense://x: "), proc.stderr
 
 
 def test_the_python_api_runs_a_study_and_returns_its_best_trial(tmp_path):
