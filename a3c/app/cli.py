@@ -316,9 +316,21 @@ def _tune_parser(sub: Any) -> None:
                    help="seed of the TPE sampler (default: none)")
     p.add_argument("--config", default="",
                    help="a config file every run takes beneath the trial's settings")
-    p.add_argument("--backend", choices=["local", "ray"], default="local",
-                   help="where each run's processes go: this host, or Ray (launch --backend "
-                        "ray)")
+    p.add_argument("--backend", choices=["local", "ray", "slurm"], default="local",
+                   help="where each run's processes go: this host; a Ray cluster (launch "
+                        "--backend ray); or a Slurm job per run (sbatch scripts/slurm.sbatch: "
+                        "the learner on the job's first node, --workers workers on each other "
+                        "node; the study folder on a file system the nodes share)")
+    p.add_argument("--ray-address", default="",
+                   help="--backend ray: the cluster's head, host:port (default: a Ray started "
+                        "on this machine for each run)")
+    p.add_argument("--sbatch-script", default="", metavar="FILE",
+                   help="--backend slurm: the batch script (default: scripts/slurm.sbatch)")
+    p.add_argument("--sbatch-args", default="", metavar="'OPTIONS'",
+                   help="--backend slurm: more sbatch options for every job, e.g. "
+                        "'--partition=cpu --time=1:00:00 --nodes=3' (default: --nodes=2)")
+    p.add_argument("--plain", action="store_true",
+                   help="print a line per trial event, not the live table")
     p.set_defaults(func=cmd_tune)
 
 

@@ -29,6 +29,7 @@ import json
 import math
 import os
 import random
+import shlex
 import signal
 import socket
 import subprocess
@@ -54,6 +55,10 @@ FAILURES_IN_A_ROW = 3  # trials whose runs all failed before the study stops
 OPEN_TRIES = 10  # attempts to open a study whose database another process is making
 
 
+def _print(text: str) -> None:
+    print(text, flush=True)
+
+
 @dataclass
 class TuneOptions:
     env: str
@@ -74,8 +79,12 @@ class TuneOptions:
     prune_warmup: int = -1  # evaluations before a trial may be pruned (-1: a third of them)
     sampler_seed: int | None = None
     config: str = ""  # a --config file every run takes beneath the trial's settings
-    backend: str = "local"
-    log: Callable[[str], None] = field(default=lambda text: print(text, flush=True))
+    backend: str = "local"  # local | ray | slurm
+    ray_address: str = ""  # --backend ray: the cluster's head (launch --ray-address)
+    sbatch_script: str = ""  # --backend slurm: the batch script (default scripts/slurm.sbatch)
+    sbatch_args: str = ""  # --backend slurm: more sbatch options, e.g. "--partition=cpu"
+    plain: bool = False  # lines, not the live table, on a terminal
+    log: Callable[[str], None] = field(default=_print)
 
 
 def _optuna() -> Any:
@@ -114,20 +123,28 @@ def _die_with_parent() -> None:
         pass
 
 
+def run_args(opts: TuneOptions, seed: int, params_file: Path) -> list[str]:
+    """The settings every run of a trial takes, whichever backend starts it."""
+    return ["--env", opts.env, "--algo", opts.algo, "--seed", str(seed),
+            "--total-steps", str(opts.total_steps), "--eval-every", str(eval_every(opts)),
+            "--eval-episodes", str(opts.eval_episodes), "--config", str(params_file)]
+
+
 class Run:
-    """One seed's run of a trial: a ``launch`` process and its folder."""
+    """One seed's run of a trial: a ``launch`` process on this host (``--backend local``;
+    ``ray``: a launch whose learner and workers are Ray actors on the cluster) and its
+    folder."""
 
     def __init__(self, opts: TuneOptions, folder: Path, seed: int, params_file: Path):
-        self.folder = folder
+        self.folder = folder  # the run folder: metrics.csv, summary.json
         self.seed = seed
         folder.parent.mkdir(parents=True, exist_ok=True)
-        args = ["launch", "--workers", str(opts.workers), "--plain", "--env", opts.env,
-                "--algo", opts.algo, "--seed", str(seed), "--run-dir", str(folder),
-                "--total-steps", str(opts.total_steps), "--eval-every", str(eval_every(opts)),
-                "--eval-episodes", str(opts.eval_episodes), "--config", str(params_file)]
+        self.log_path = folder.parent / f"seed-{seed}.log"
+        args = ["launch", "--workers", str(opts.workers), "--plain", "--run-dir", str(folder),
+                *run_args(opts, seed, params_file)]
         if opts.backend == "ray":
-            args += ["--backend", "ray"]
-        self.log_file = open(folder.parent / f"seed-{seed}.log", "w")  # noqa: SIM115
+            args += ["--backend", "ray", "--ray-address", opts.ray_address]
+        self.log_file = open(self.log_path, "w")  # noqa: SIM115
         self.proc = subprocess.Popen([sys.executable, "-m", "a3c.app.cli", *args],
                                      stdout=self.log_file, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
@@ -153,6 +170,10 @@ class Run:
     def done(self) -> bool:
         return self.proc.poll() is not None
 
+    @property
+    def returncode(self) -> int | None:
+        return self.proc.returncode
+
     def summary(self) -> dict[str, Any] | None:
         try:
             data = json.loads((self.folder / "summary.json").read_text())
@@ -171,6 +192,90 @@ class Run:
             self.proc.kill()
             self.proc.wait()
         self.log_file.close()
+
+
+SLURM_DONE = ("COMPLETED", "FAILED", "CANCELLED", "TIMEOUT", "NODE_FAIL", "PREEMPTED",
+              "OUT_OF_MEMORY", "BOOT_FAIL", "DEADLINE")
+SLURM_POLL_S = 2.0  # scontrol at most this often per job
+
+
+def default_sbatch_script() -> str:
+    """``scripts/slurm.sbatch`` of this checkout ("" where a3c was installed without it)."""
+    path = Path(__file__).resolve().parents[2] / "scripts" / "slurm.sbatch"
+    return str(path) if path.is_file() else ""
+
+
+class SlurmRun(Run):
+    """One seed's run of a trial as a Slurm job (``--backend slurm``): ``sbatch
+    scripts/slurm.sbatch``, the learner on the job's first node and ``--workers`` workers on
+    each of the others, its folder on the file system the nodes share. A pruned run is
+    ``scancel``-ed: the learner writes its final checkpoint."""
+
+    def __init__(self, opts: TuneOptions, folder: Path, seed: int, params_file: Path):
+        folder = folder.resolve()
+        self.folder = folder / "run"  # slurm.sbatch's RUN_DIR/run
+        self.seed = seed
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        self.log_path = folder.parent / f"seed-{seed}.log"
+        script = opts.sbatch_script or default_sbatch_script()
+        argv = ["sbatch", "--parsable", "--nodes=2", f"--job-name=a3c-tune-{folder.parent.name}"
+                f"-s{seed}", f"--output={self.log_path}", f"--chdir={Path.cwd()}",
+                f"--export=ALL,RUN_DIR={folder},PYTHON={sys.executable},"
+                f"WORKERS_PER_NODE={opts.workers}", *shlex.split(opts.sbatch_args), script,
+                *run_args(opts, seed, params_file.resolve())]
+        try:
+            r = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+        except (OSError, subprocess.TimeoutExpired) as e:
+            raise UserError(f"--backend slurm: sbatch did not run: {e}") from None
+        job = r.stdout.strip().split(";")[0]
+        if r.returncode != 0 or not job.isdigit():
+            raise UserError(f"--backend slurm: sbatch refused the job: "
+                            f"{(r.stderr or r.stdout).strip() or f'exit {r.returncode}'}")
+        self.job = job
+        self.state = "PENDING"
+        self.code: int | None = None
+        self.polled = 0.0
+
+    def _poll(self) -> None:
+        now = time.monotonic()
+        if self.state in SLURM_DONE or now - self.polled < SLURM_POLL_S:
+            return
+        self.polled = now
+        r = subprocess.run(["scontrol", "-o", "show", "job", self.job], capture_output=True,
+                           text=True, timeout=60)
+        if r.returncode != 0:  # gone from the controller (MinJobAge passed): ended
+            if "Invalid job id" in r.stderr:
+                self.state = "COMPLETED" if self.summary() else "FAILED"
+            return
+        fields = dict(f.split("=", 1) for f in r.stdout.split() if "=" in f)
+        self.state = fields.get("JobState", self.state)
+        code = fields.get("ExitCode", "")
+        if self.state in SLURM_DONE and code:
+            self.code = int(code.split(":")[0])
+
+    def done(self) -> bool:
+        self._poll()
+        return self.state in SLURM_DONE
+
+    @property
+    def returncode(self) -> int | None:
+        return self.code
+
+    def stop(self) -> None:
+        self._poll()
+        if self.state not in SLURM_DONE:
+            subprocess.run(["scancel", self.job], capture_output=True, timeout=60)
+
+    def wait(self) -> None:
+        deadline = time.monotonic() + STOP_GRACE_S
+        while not self.done() and time.monotonic() < deadline:
+            time.sleep(POLL_S)
+        if not self.done():
+            subprocess.run(["scancel", "--signal=KILL", "--full", self.job],
+                           capture_output=True, timeout=60)
+
+
+BACKENDS: dict[str, type[Run]] = {"local": Run, "ray": Run, "slurm": SlurmRun}
 
 
 def eval_every(opts: TuneOptions) -> int:
@@ -264,9 +369,16 @@ class Tuner:
         trial.set_user_attr("pid", os.getpid())
         trial.set_user_attr("folder", str(folder))
         self.say(trial.number, "running", params)
-        runs = [Run(self.opts, folder / f"seed-{s}", s, params_file)
-                for s in range(1, self.opts.seeds + 1)]
+        kind = BACKENDS[self.opts.backend]
+        runs: list[Run] = []
         try:
+            for s in range(1, self.opts.seeds + 1):
+                runs.append(kind(self.opts, folder / f"seed-{s}", s, params_file))
+            jobs = [r.job for r in runs if isinstance(r, SlurmRun)]
+            if jobs:
+                trial.set_user_attr("slurm_jobs", jobs)
+                self.opts.log(f"tune: trial {trial.number}: "
+                              + ", ".join(f"slurm job {j}" for j in jobs))
             return self._watch(trial, runs, params)
         finally:
             for r in runs:
@@ -297,7 +409,7 @@ class Tuner:
         finals = [float(s["eval_return_mean"]) for s in summaries
                   if s and s.get("eval_return_mean") is not None]
         if len(finals) < len(runs):
-            codes = [r.proc.returncode for r in runs]
+            codes = [r.returncode for r in runs]
             why = next((line for r in runs for line in _error_lines(r)), "")
             with self.lock:
                 self.failures += 1
@@ -306,7 +418,7 @@ class Tuner:
                     self.study.stop()
             self.say(trial.number, f"failed: {why or 'no final evaluation'}", params)
             raise RuntimeError(f"trial {trial.number}: a run ended without a final evaluation "
-                               f"(exit codes {codes}; logs in {runs[0].folder.parent})")
+                               f"(exit codes {codes}; logs in {runs[0].log_path.parent})")
         self.failures = 0
         value = float(sum(finals) / len(finals))
         # a trial whose runs stopped early (solved) stands at its final value for the rounds
@@ -333,12 +445,25 @@ class Tuner:
         optuna = self.optuna
         # trials of a killed process, silent past the grace: failed now, and retried
         optuna.storages.fail_stale_trials(self.study)
-        if self.finished() < self.opts.trials:
-            stop = optuna.study.MaxTrialsCallback(
-                self.opts.trials, states=(optuna.trial.TrialState.COMPLETE,
-                                          optuna.trial.TrialState.PRUNED))
-            self.study.optimize(self.objective, n_jobs=self.opts.parallel, callbacks=[stop],
-                                catch=(RuntimeError,), gc_after_trial=False)
+        live = None
+        if not self.opts.plain and sys.stdout.isatty() and self.opts.log is _print:
+            from rich.live import Live
+
+            live = Live(get_renderable=lambda: trial_table(self), refresh_per_second=1)
+            self.opts.log = live.console.print  # each event above the table
+            live.start()
+        try:
+            if self.finished() < self.opts.trials:
+                stop = optuna.study.MaxTrialsCallback(
+                    self.opts.trials, states=(optuna.trial.TrialState.COMPLETE,
+                                              optuna.trial.TrialState.PRUNED))
+                self.study.optimize(self.objective, n_jobs=self.opts.parallel,
+                                    callbacks=[stop], catch=(RuntimeError,),
+                                    gc_after_trial=False)
+        finally:
+            if live is not None:
+                live.refresh()
+                live.stop()
         if self.fatal:
             self.opts.log(f"error: {FAILURES_IN_A_ROW} trials in a row failed; the last run "
                           f"said: {self.fatal}")
@@ -377,6 +502,49 @@ class Tuner:
         return 0
 
 
+TABLE_ROWS = 20  # the newest trials the live table shows (and the best, always)
+
+
+def trial_table(tuner: Tuner) -> Any:
+    """The study's trials as a rich table (every process's, from the storage): number,
+    state, evaluations reported, the latest and best of them, the final value, where it
+    ran, and the settings drawn."""
+    from rich import box
+    from rich.table import Table
+
+    trials = tuner.study.get_trials(deepcopy=False)
+    done = [t for t in trials if t.state.name == "COMPLETE" and t.value is not None]
+    best = max(done, key=lambda t: t.value) if done else None
+    shown = trials[-TABLE_ROWS:]
+    if best is not None and best not in shown:
+        shown = [best, *shown[1:]]
+    finished = sum(t.state.name in ("COMPLETE", "PRUNED") for t in trials)
+    head = (f"best {best.value:.2f} (trial {best.number})" if best is not None
+            else "no complete trial yet")
+    table = Table(title=f"a3c tune: study {tuner.name!r}, {finished}/{tuner.opts.trials} "
+                        f"finished, {head}", title_justify="left", box=box.SIMPLE_HEAD,
+                  padding=(0, 1), collapse_padding=True, pad_edge=False, show_edge=False)
+    for col in ("trial", "state", "evals", "last", "best eval", "value", "host"):
+        table.add_column(col, justify="left" if col in ("state", "host") else "right",
+                         no_wrap=True)
+    table.add_column("settings", overflow="fold")
+    names = [d.name for d in tuner.dims]
+    for t in shown:
+        values = [t.intermediate_values[k] for k in sorted(t.intermediate_values)]
+        state = t.state.name.lower()
+        if retried_from(t) is not None:
+            state += f" (retry of {retried_from(t)})"
+        style = "bold green" if best is not None and t.number == best.number else None
+        table.add_row(str(t.number), state, str(len(values)),
+                      f"{values[-1]:.2f}" if values else "",
+                      f"{max(values):.2f}" if values else "",
+                      f"{t.value:.2f}" if t.value is not None else "",
+                      str(t.user_attrs.get("host", "")),
+                      " ".join(f"{n}={_short(t.params[n])}" for n in names if n in t.params),
+                      style=style)
+    return table
+
+
 def importances(study: Any) -> dict[str, float]:
     """Each setting's share of the objective's variance: fANOVA where scikit-learn is
     installed, else PED-ANOVA (Optuna's default); empty with fewer than two complete
@@ -401,10 +569,25 @@ def importances(study: Any) -> dict[str, float]:
 def _error_lines(run: Run) -> list[str]:
     """The ``error:`` lines of a run's launch output (why it failed)."""
     try:
-        text = (run.folder.parent / f"seed-{run.seed}.log").read_text(errors="replace")
+        text = run.log_path.read_text(errors="replace")
     except OSError:
         return []
     return [line.strip() for line in text.splitlines() if line.startswith("error: ")]
+
+
+def _check_slurm(opts: TuneOptions) -> None:
+    """--backend slurm's needs, each one line before any trial: sbatch here, the script."""
+    import shutil
+
+    missing = [c for c in ("sbatch", "scontrol", "scancel") if shutil.which(c) is None]
+    if missing:
+        raise UserError(f"--backend slurm needs Slurm's {', '.join(missing)} on this host "
+                        "(run a3c tune on a login node)")
+    script = opts.sbatch_script or default_sbatch_script()
+    if not script or not Path(script).is_file():
+        raise UserError(f"--backend slurm: no batch script at {script or 'scripts/slurm.sbatch'}"
+                        "; pass --sbatch-script PATH (a copy of the project's "
+                        "scripts/slurm.sbatch)")
 
 
 def _load_config(path: str) -> dict[str, Any]:
@@ -454,8 +637,10 @@ def study(opts: TuneOptions) -> tuple[int, Tuner]:
 
     if opts.trials < 1 or opts.seeds < 1 or opts.parallel < 1 or opts.total_steps < 1:
         raise UserError("--trials, --seeds, --parallel and --total-steps must be >= 1")
-    if opts.backend not in ("local", "ray"):
-        raise UserError(f"--backend must be local or ray, not {opts.backend!r}")
+    if opts.backend not in BACKENDS:
+        raise UserError(f"--backend must be one of {', '.join(BACKENDS)}, not {opts.backend!r}")
+    if opts.backend == "slurm":
+        _check_slurm(opts)
     check_spec(opts.env)  # an unknown env or algorithm: one line, before any trial
     base = file_settings(_load_config(opts.config), opts.config) if opts.config else {}
     resolve({"env": opts.env, "algo": opts.algo}, file=base, file_label=opts.config)

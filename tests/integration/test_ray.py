@@ -109,6 +109,33 @@ def test_launch_on_a_two_node_ray_cluster_solves_cartpole(ray_cluster, tmp_path)
     assert "without authentication" not in log
 
 
+def test_a_study_runs_its_trials_on_the_ray_cluster(ray_cluster, tmp_path):
+    """a3c tune --backend ray: each trial's run a launch whose learner and workers are actors
+    on the cluster; its evaluations reach the pruner and its final one is the trial's value."""
+    optuna = pytest.importorskip("optuna", reason="the tune extra is not installed")
+    address, env = ray_cluster
+    study = tmp_path / "study"
+    proc = subprocess.run(
+        [sys.executable, "-m", "a3c.app.cli", "tune", "--backend", "ray", "--ray-address",
+         address, "--env", "CartPole-v1", "--algo", "a3c", "--trials", "2", "--total-steps",
+         "20000", "--eval-every", "5000", "--eval-episodes", "3", "--study-name", "s",
+         "--study-dir", str(study), "--plain"],
+        env=env, capture_output=True, text=True, timeout=400, cwd=ROOT)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    trials = optuna.load_study(study_name="s", storage=f"sqlite:///{study / 'study.db'}"
+                               ).get_trials(deepcopy=False)
+    assert len(trials) == 2 and all(t.state.name in ("COMPLETE", "PRUNED") for t in trials)
+    for t in trials:
+        folder = study / f"trial-{t.number:04d}"
+        log = (folder / "seed-1.log").read_text()
+        assert "launch: ray: learner on" in log and "launch: ray: workers on" in log, log
+        assert t.intermediate_values, t  # the periodic evaluations were reported
+        if t.state.name == "COMPLETE":
+            summary = json.loads((folder / "seed-1" / "summary.json").read_text())
+            assert t.value == summary["eval_return_mean"]
+
+
 def test_a_missing_cluster_is_one_line(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "a3c.app.cli", "launch", "--backend", "ray", "--ray-address",

@@ -177,3 +177,38 @@ def test_a_lost_worker_node_does_not_end_the_run(slurm, tmp_path):
         assert "down" in down or "idle" not in down, down  # Slurm saw the node go
     finally:
         slurm.run("revive", "3")
+
+
+def test_a_study_runs_each_trial_as_a_slurm_job_and_cancels_a_pruned_one(slurm, tmp_path):
+    """a3c tune --backend slurm on the login host: each run an sbatch job of slurm.sbatch, the
+    evaluations read from the shared folder, a pruned trial's job scancel-ed (a final
+    checkpoint), the best settings written. TPE's seed 6 draws the learning rate that learns
+    first and the hopeless one second."""
+    optuna = pytest.importorskip("optuna", reason="the tune extra is not installed")
+    space = tmp_path / "space.yaml"
+    space.write_text("lr: {choices: [0.02, 1.0e-7]}\nentropy_coef: {low: 0.001, high: 0.02}\n")
+    study = tmp_path / "study"
+    out = slurm.run("exec", sys.executable, "-m", "a3c.app.cli", "tune", "--backend", "slurm",
+                    "--env", "CartPole-v1", "--algo", "a3c", "--trials", "2", "--workers", "1",
+                    "--total-steps", "40000", "--eval-every", "10000", "--eval-episodes", "5",
+                    "--space", str(space), "--sampler-seed", "6", "--prune-warmup", "1",
+                    "--study-name", "s", "--study-dir", str(study), "--plain", timeout=400)
+    trials = optuna.load_study(study_name="s", storage=f"sqlite:///{study / 'study.db'}"
+                               ).get_trials(deepcopy=False)
+    assert [t.params["lr"] for t in trials] == [0.02, 1.0e-7], out
+    assert [t.state.name for t in trials] == ["COMPLETE", "PRUNED"], out
+    jobs = re.findall(r"slurm job (\d+)", out)
+    assert len(jobs) == 2, out
+    learned, pruned = (slurm.job(j) for j in jobs)
+    assert learned["JobState"] == "COMPLETED" and pruned["JobState"] == "CANCELLED"
+    for t, info in zip(trials, (learned, pruned), strict=True):
+        run = study / f"trial-{t.number:04d}" / "seed-1" / "run"
+        s = json.loads((run / "summary.json").read_text())
+        assert s["final_checkpoint_written"], s
+        # the learner on the job's first node, its worker on the other
+        log = (run.parent / "learner.log").read_text()
+        assert info["BatchHost"] not in re.findall(r"worker (node\d+)-\S+ joined", log), log
+        assert re.search(r"worker node\d+-\S+ joined", log), log
+    assert trials[0].value == json.loads((study / "trial-0000" / "seed-1" / "run" /
+                                          "summary.json").read_text())["eval_return_mean"]
+    assert "lr: 0.02" in (study / "best.yaml").read_text()
