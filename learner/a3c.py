@@ -34,8 +34,20 @@ class Applied:
     reason: str = ""
 
 
+MAX_APPLY_BATCH = 16  # gradients one batched step combines at most (--apply-batch auto)
+
+
 class A3CRule(Rule):
-    """One optimizer step per accepted gradient, the moment it arrives."""
+    """One optimizer step per accepted gradient, the moment it arrives; or, with
+    ``--apply-batch auto``, one step for the gradients that arrived together (the socket loop
+    calls ``flush`` after each drain of its socket): their transition-weighted mean, as A2C
+    combines its workers', so a busy learner spends one optimizer step and one parameter
+    reply on many gradients."""
+
+    def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
+        super().__init__(model, cfg, env)
+        self.batching = cfg.ac.apply_batch == "auto"
+        self.pending: list[tuple[bytes, np.ndarray, int, int]] = []  # worker, grad, weight, lag
 
     def check(self, msg: Message) -> None:
         check_gradients(msg, self.numel)
@@ -52,11 +64,48 @@ class A3CRule(Rule):
 
     def submit(self, worker: bytes, msg: Message, progress: float,
                live: set[bytes]) -> Outcome:
+        if self.batching:
+            staleness, why = self.staleness(msg.version, self.cfg.ac.max_staleness)
+            if why:
+                return Outcome.drop(worker, staleness)
+            # the decoded array is kept as it is (no copy) until the batch is applied
+            weight = max(parse_stats(msg.body).steps, 1)
+            self.pending.append((worker, msg.tensors["grad"], weight, staleness))
+            return self.flush(progress) if len(self.pending) >= MAX_APPLY_BATCH else Outcome()
         result = self.apply(msg.tensors["grad"], msg.version, progress)
         if not result.applied:
             return Outcome.drop(worker, result.staleness)
         return Outcome(release=[worker], updates=1, staleness=[result.staleness],
-                       stats={"grad_norm": result.grad_norm}, per_worker={worker: 1})
+                       stats={"grad_norm": result.grad_norm}, per_worker={worker: 1},
+                       applied=1)
+
+    def flush(self, progress: float) -> Outcome:
+        """Apply the gradients held since the last flush as one step."""
+        pending, self.pending = self.pending, []
+        if not pending:
+            return Outcome()
+        if len(pending) == 1:  # exactly the step of one gradient on arrival
+            self.flat.set_grad(pending[0][1])
+        else:
+            combine(self, [(g, w) for _, g, w, _ in pending])
+        norm, _ = self.step(progress)
+        self.version += 1
+        credit: dict[bytes, int] = {}
+        for worker, *_ in pending:
+            credit[worker] = credit.get(worker, 0) + 1
+        return Outcome(release=[w for w, *_ in pending], updates=1,
+                       staleness=[lag for *_, lag in pending],
+                       stats={"grad_norm": norm, "apply_batch": float(len(pending))},
+                       per_worker=credit, applied=len(pending))
+
+
+def combine(rule: Rule, grads: list[tuple[np.ndarray, int]]) -> None:
+    """The transitions-weighted mean of flat gradients, summed in the rule's flat gradient
+    buffer on its device (each added straight from its decoded array: no copy on the host)."""
+    total = sum(w for _, w in grads)
+    rule.flat.zero_grad()
+    for g, w in grads:
+        rule.flat.grad.add_(rule.tensor(g), alpha=w / total)
 
 
 class A2CRule(A3CRule):
@@ -83,12 +132,9 @@ class A2CRule(A3CRule):
         if not self.barrier.due(live, time.monotonic() if now is None else now):
             return Outcome()
         members = self.barrier.take(self.slot_of)
-        total = sum(w for _, w in members.values())
-        self.flat.zero_grad()  # the weighted mean, summed in the flat buffer on its device
-        for g, w in members.values():
-            self.flat.grad.add_(self.tensor(g), alpha=w / total)
+        combine(self, list(members.values()))
         norm, _ = self.step(progress)
         self.version += 1
         return Outcome(release=list(members), updates=1, staleness=[0] * len(members),
                        missed=len(live - members.keys()), stats={"grad_norm": norm},
-                       per_worker={w: 1 for w in members})
+                       per_worker={w: 1 for w in members}, applied=len(members))

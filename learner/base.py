@@ -36,6 +36,11 @@ class Outcome:
     staleness: list[int] = field(default_factory=list)
     stats: dict[str, float] = field(default_factory=dict)  # loss terms computed on the learner
     per_worker: dict[bytes, int] = field(default_factory=dict)  # updates credited per worker
+    applied: int = 0  # payloads the updates used
+
+    def __post_init__(self) -> None:
+        if self.updates and not self.applied:  # a rule that does not say: one per update
+            self.applied = self.updates
 
     @classmethod
     def drop(cls, worker: bytes, lag: int) -> Outcome:
@@ -99,6 +104,10 @@ class Rule:
 
     def tick(self, now: float, live: set[bytes], progress: float) -> Outcome:
         """Time passes (synchronous rules go on without late workers)."""
+        return Outcome()
+
+    def flush(self, progress: float) -> Outcome:
+        """The socket loop drained what had arrived: use what this rule held for that."""
         return Outcome()
 
     def expect_workers(self, n: int) -> None:

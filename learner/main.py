@@ -195,6 +195,9 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
     reason = server.serve()
     reporter.state = "stopping"
     reporter.write_metrics(time.monotonic())
+    confirmed = server.confirmation if reason == "target" else None
+    if confirmed is not None:  # the policy kept and judged is the one the evaluation confirmed
+        run.rule.model.load_state_dict(confirmed.state)
     ckpt = run.final_checkpoint() if reason != "checkpoint_failed" else None
     c = run.counters
     newest = ckpt or run.last_good()
@@ -202,7 +205,12 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         f"{c.train_wall_s:.1f}s; checkpoint {newest or 'none written'}"
         + ("" if ckpt else " (the final one could not be written)"))
     played: list[Episode] = []
-    if reason not in ("interrupted", "checkpoint_failed", "env_error", "rejected"):
+    if confirmed is not None:
+        played = confirmed.episodes()
+        mean, std = mean_std([ep.ret for ep in played])
+        log(f"evaluation over {len(played)} episodes (the confirmation at "
+            f"{confirmed.env_steps:,} env steps): {mean:.2f} +/- {std:.2f}")
+    elif reason not in ("interrupted", "checkpoint_failed", "env_error", "rejected"):
         try:
             played = _final_evaluation(run, server)
         except KeyboardInterrupt:  # a second Ctrl-C or SIGTERM: the evaluation, not the summary
@@ -224,7 +232,8 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         "eval_episodes": len(returns),
         "eval_success_rate": success_rate(played),
         "eval_greedy": cfg.stop.eval_greedy or run.rule.model.greedy_only,
-        "target_window": cfg.stop.target_window,
+        "target_window": cfg.stop.target_window, "stop_on": cfg.stop.stop_on,
+        "confirmations": run.stop.confirmations,
         "best_eval": run.best,
         "checkpoint": str(newest) if newest else None,
         "final_checkpoint_written": ckpt is not None,

@@ -32,6 +32,7 @@ class Interval:
     start: float
     steps0: int
     updates0: int
+    applied0: int = 0
     episodes: list[Episode] = field(default_factory=list)
     losses: dict[str, list[float]] = field(default_factory=dict)
     staleness: list[int] = field(default_factory=list)
@@ -62,7 +63,7 @@ class Reporter:
         self.lines = lines  # also log a status line every LINE_EVERY_S
         now = time.monotonic()
         c = run.counters
-        self.interval = Interval(now, c.env_steps, c.updates)
+        self.interval = Interval(now, c.env_steps, c.updates, c.applied)
         self.last_metrics = now
         self.last_status = 0.0
         self.last_line = now
@@ -172,6 +173,7 @@ class Reporter:
             "transport/bytes_per_update": (iv.bytes_in + iv.bytes_out) / updates if updates
             else None,
             "transport/worker_wait_frac": iv.wait_s / (dt * live) if live else None,
+            "transport/apply_batch": (c.applied - iv.applied0) / updates if updates else None,
         }
         for k, v in iv.losses.items():
             if f"losses/{k}" in self.columns:  # its record's metrics (others are not shown)
@@ -185,7 +187,7 @@ class Reporter:
             except OSError as e:
                 self.run.write_failed("metrics.csv", e)
         self.last_metrics = now
-        self.interval = Interval(now, c.env_steps, c.updates)
+        self.interval = Interval(now, c.env_steps, c.updates, c.applied)
 
     def status(self) -> dict[str, Any]:
         """The learner's live state as a JSON-able dict (status.json, the launcher's table)."""
@@ -198,11 +200,13 @@ class Reporter:
             "pid": os.getpid(), "pid_start": self.pid_start, "host": socket.gethostname(),
             "algo": cfg.algo, "env": cfg.env,
             "wall_s": round(run.wall_s(), 3), "env_steps": c.env_steps,
-            "updates": c.updates, "version": run.rule.version, "episodes": c.episodes,
+            "updates": c.updates, "applied": c.applied, "version": run.rule.version,
+            "episodes": c.episodes,
             "sps": round(self.rates[0], 1) if training else None,
             "updates_per_s": round(self.rates[1], 2) if training else None,
             "evaluation": ev.status(now) if ev is not None else None,
             "return_window": run.stop.window(), "target": run.stop.target,
+            "confirmations": run.stop.confirmations,
             "target_window": cfg.stop.target_window, "total_steps": cfg.stop.total_steps,
             "time_limit": cfg.stop.time_limit, "staleness": _mean(self.interval.staleness),
             "dropped_stale": c.dropped_stale, "rejected": dict(c.rejected),

@@ -50,12 +50,14 @@ class Counters:
     rejected: Counter[str] = field(default_factory=Counter)  # by reason
     write_failures: Counter[str] = field(default_factory=Counter)  # by file kind
     env_errors: int = 0  # env faults the workers' envs were made again for
+    applied: int = 0  # payloads the updates used (a batched or synchronous step uses several)
 
     def state_dict(self) -> dict[str, Any]:
         return {"env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
                 "dropped_stale": self.dropped_stale, "sync_missed": self.sync_missed,
                 "train_wall_s": self.train_wall_s, "rejected": dict(self.rejected),
-                "write_failures": dict(self.write_failures), "env_errors": self.env_errors}
+                "write_failures": dict(self.write_failures), "env_errors": self.env_errors,
+                "applied": self.applied}
 
     @classmethod
     def from_state(cls, state: dict[str, Any]) -> Counters:
@@ -66,7 +68,8 @@ class Counters:
                    rejected=Counter({str(k): int(v) for k, v in state["rejected"].items()}),
                    write_failures=Counter({str(k): int(v) for k, v in
                                            state.get("write_failures", {}).items()}),
-                   env_errors=int(state.get("env_errors", 0)))
+                   env_errors=int(state.get("env_errors", 0)),
+                   applied=int(state.get("applied", state["updates"])))
 
 
 @dataclass

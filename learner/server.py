@@ -30,6 +30,7 @@ from a3c.wire.protocol import (
     STATS,
     STOP,
     WELCOME,
+    Episode,
     Message,
     ProtocolError,
     Stats,
@@ -78,6 +79,12 @@ class LearnerServer:
         self.replies: dict[bytes, int] = {}  # answers due at the next flush
         self.last_periodic = 0.0
         self.final = False  # training is over: payloads are answered, not learned from
+        self.confirmation: Evaluation | None = None  # the evaluation that confirmed "target"
+        # a synchronous rule's episodes are booked when its step is taken, in slot order, so
+        # that a seeded run's window (and where it stops) does not depend on arrival order
+        self.synchronous = algo.synchronous(run.cfg)
+        self.held: dict[bytes, tuple[str, list[Episode]]] = {}
+        self.confirm_held: set[bytes] = set()  # played their confirmation share, wait for it
         self.pacer = HelloPacer(roster.max_workers)
 
         def closed(fd: int) -> None:  # a closed connection forgets its workers at once
@@ -103,6 +110,7 @@ class LearnerServer:
             if now - self.last_periodic >= PERIODIC_S:
                 self.periodic(now)
         self.counters.train_wall_s = self.run.wall_s()
+        self.book_held(list(self.held))
         assert self.stop.reason is not None
         return self.stop.reason
 
@@ -118,6 +126,7 @@ class LearnerServer:
                 self.handle(frames)
                 if self.stop.reason is not None and not self.final:
                     break
+            self.apply(self.rule.flush(self.run.progress()))  # what arrived together
             self.flush_replies()
 
     def handle(self, frames: list[zmq.Frame]) -> None:
@@ -198,7 +207,9 @@ class LearnerServer:
         self.norms.check_counts(deltas, msg, stats)
         self.trust.episodes(stats, stats.steps, entry.backing)
         self.norms.merge(deltas)
-        self.record(entry, stats)
+        self.record(entry, stats, book=not self.synchronous)
+        if self.synchronous and stats.episodes:
+            self.held.setdefault(identity, (entry.name, []))[1].extend(stats.episodes)
         self.reporter.interval.add_losses(stats.losses)
         entry.state = "training"
         self.waiting[identity] = msg.seq
@@ -236,12 +247,23 @@ class LearnerServer:
         if not accepted and not 0 < ident < self.evaluator.ids:  # not a superseded one
             raise ProtocolError("unexpected", f"no evaluation share {ident} of "
                                               f"{len(episodes)} episodes is open for this worker")
+        ev = self.evaluator.current
+        if accepted and ev is not None and ev.kind == "confirm":
+            # a confirmation holds its workers until it is judged, and is judged as its last
+            # share comes in: where a seeded synchronous run stops does not depend on timing
+            self.waiting[identity] = msg.seq
+            self.confirm_held.add(identity)
+            if not ev.open_shares():
+                self.evaluator.finished()
+                self.on_confirmed(ev)
+            return
         self.replies[identity] = msg.seq
 
     def apply(self, outcome: Outcome) -> None:
         """Count what the rule did, queue replies to the workers it released."""
         c = self.counters
         c.updates += outcome.updates
+        c.applied += outcome.applied
         c.dropped_stale += outcome.dropped
         c.sync_missed += outcome.missed
         self.reporter.outcome(outcome)
@@ -250,21 +272,42 @@ class LearnerServer:
             seq = self.waiting.pop(identity, None)
             if seq is not None:
                 self.replies[identity] = seq
+        if self.held:
+            self.book_held(outcome.release)
         if outcome.updates:
             self.run.checkpoint_if_due(time.monotonic())
         if outcome.updates or outcome.release:
             self.stop.check(c.env_steps, self.run.wall_s())
+            self.maybe_confirm()
 
-    def record(self, entry: WorkerEntry, stats: Stats) -> None:
-        """Count a worker's env steps and finished episodes."""
+    def book_held(self, workers: list[bytes]) -> None:
+        """Book the held episodes of ``workers`` (a synchronous step's), in slot order."""
+        for identity in sorted(workers, key=self.roster.slot_of):
+            name, episodes = self.held.pop(identity, ("", []))
+            self.book(name, episodes)
+
+    def maybe_confirm(self) -> None:
+        """Start the confirmation the stop rules ask for, if no evaluation is running."""
+        if self.evaluator.current is None and self.stop.wants_confirmation():
+            live = sorted(self.roster.live(), key=self.roster.slot_of)
+            if live:
+                self.confirm(live)
+
+    def record(self, entry: WorkerEntry, stats: Stats, book: bool = True) -> None:
+        """Count a worker's env steps and (``book``: now) its finished episodes."""
         self.counters.env_steps += stats.steps
         self.env_faults(entry, stats.env_errors)
         self.roster.record(entry, stats)
         self.reporter.interval.wait_s += stats.wait_s
-        for ep in stats.episodes:
+        if book:
+            self.book(entry.name, stats.episodes)
+
+    def book(self, name: str, episodes: list[Episode]) -> None:
+        """Count finished episodes; the stop rules judge the window after each."""
+        for ep in episodes:
             self.counters.episodes += 1
             self.stop.add_return(ep.ret)
-            self.reporter.episode(ep, entry.name)
+            self.reporter.episode(ep, name)
 
     def flush_replies(self) -> None:
         """Answer every released worker: the newest parameters if its copy is older, else an
@@ -326,15 +369,53 @@ class LearnerServer:
             self.stop.request("rejected")
         self.evaluator.give_up(self.roster.live())
         cfg, c = self.run.cfg, self.counters
-        ev = self.evaluator.tick(sorted(self.roster.live(), key=self.roster.slot_of),
-                                 c.env_steps, cfg.seed + EVAL_SEED_OFFSET + c.env_steps)
-        if ev is not None:
+        live = sorted(self.roster.live(), key=self.roster.slot_of)
+        ev = self.evaluator.finished()
+        if ev is not None and ev.kind == "confirm":
+            self.on_confirmed(ev)
+        elif ev is not None:
             self.reporter.evaluated(ev)
             self.evaluator.keep_if_best(ev, self.reporter.eval_line(ev))
+        self.maybe_confirm()
+        self.evaluator.tick(live, c.env_steps, cfg.seed + EVAL_SEED_OFFSET + c.env_steps)
         self.reporter.periodic(now)
         self.run.checkpoint_if_due(now)
         if self.run.lock is not None:
             self.run.lock.refresh()
+
+    def confirm(self, live: list[bytes]) -> None:
+        """The training window reached the target: evaluate the current parameters as the
+        final evaluation would (its episodes, seeds and policy), training going on meanwhile
+        with the workers that hold no share."""
+        cfg = self.run.cfg
+        self.stop.confirming = True
+        ev = self.evaluator.start("confirm", live, cfg.stop.eval_episodes,
+                                  cfg.seed + EVAL_SEED_OFFSET, self.counters.env_steps,
+                                  cfg.stop.eval_greedy)
+        self.log(f"the training window reached the target ({self.stop.window():.2f} >= "
+                 f"{self.stop.target:g}) at {ev.env_steps:,} env steps: confirming with an "
+                 f"evaluation of {ev.total} episodes")
+
+    def on_confirmed(self, ev: Evaluation) -> None:
+        for identity in self.confirm_held:  # answered now (parameters, or at the end STOP)
+            seq = self.waiting.pop(identity, None)
+            if seq is not None:
+                self.replies[identity] = seq
+        self.confirm_held.clear()
+        returns = ev.returns()
+        passed = self.stop.confirmed(ev.env_steps, returns, ev.total, ev.version)
+        mean = f"{sum(returns) / len(returns):.2f}" if returns else "none"
+        if passed:
+            self.confirmation = ev
+            self.log(f"confirmed: the evaluation of {len(returns)} episodes is {mean} >= "
+                     f"{self.stop.target:g}; stopping (this evaluation is the final one)")
+        elif len(returns) < ev.total:
+            self.log(f"confirmation incomplete ({len(returns)} of {ev.total} episodes: a "
+                     "worker was lost); evaluating again")
+        else:
+            self.log(f"not confirmed: the evaluation of {len(returns)} episodes is {mean} < "
+                     f"{self.stop.target:g}; training goes on")
+        self.reporter.write_status()
 
     def evaluate_final(self, episodes: int) -> Evaluation:
         """Training is over: spread ``episodes`` of the final evaluation over the live workers

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import html
 import io
+import math
 import os
 import re
 import shutil
@@ -383,11 +384,22 @@ def summary_text(s: dict[str, Any]) -> str:
     """The final one-screen summary of a run."""
     reason = s.get("stop_reason")
     window = s.get("return_window")
-    if s.get("solved"):
+    checks = s.get("confirmations") or []
+    if s.get("solved") and checks:
+        head = (f"solved: the evaluation of the final parameters {checks[-1]['eval_mean']:.1f}"
+                f" >= {s.get('target_return')} (after the training window reached it: "
+                f"{checks[-1]['window']:.1f}"
+                + (f"; {len(checks) - 1} earlier check(s) fell short)" if len(checks) > 1
+                   else ")"))
+    elif s.get("solved"):
         head = (f"solved: mean return of the last episodes {window:.1f} >= "
                 f"{s.get('target_return')}")
     else:
         head = f"not solved (stopped by {reason})"
+        if checks:
+            head += (f"; the training window reached the target {len(checks)} time(s), the "
+                     f"evaluations fell short (best "
+                     f"{max(_or_inf(c.get('eval_mean')) for c in checks):.1f})")
     lines = [
         head,
         f"  {s['env_steps']:,} env steps, {s['updates']:,} updates, {s['episodes']:,} "
@@ -399,8 +411,11 @@ def summary_text(s: dict[str, Any]) -> str:
         lines.append(f"  evaluation: {s['eval_return_mean']:.2f} +/- {s['eval_return_std']:.2f} "
                      f"over {s['eval_episodes']} episodes"
                      + ("" if rate is None else f", success in {rate:.0%} of them"))
-        lines.append(f"  (the stop rule judges the mean of the last {s.get('target_window')} "
-                     f"training episodes; the evaluation plays {s['eval_episodes']} new episodes "
+        rule = (f"the stop rule judges the mean of the last {s.get('target_window')} "
+                "training episodes" if s.get("stop_on", "window") == "window" else
+                f"the window of {s.get('target_window')} training episodes reaching the "
+                "target starts this evaluation, which must reach it too")
+        lines.append(f"  ({rule}; the evaluation plays {s['eval_episodes']} new episodes "
                      f"of the final parameters, {how})")
     best = s.get("best_eval")
     if best:
@@ -419,6 +434,10 @@ def summary_text(s: dict[str, Any]) -> str:
               f"  checkpoint:  {s['checkpoint']}{final}",
               f"  TensorBoard: tensorboard --logdir {s['tensorboard_logdir']}"]
     return "\n".join(lines)
+
+
+def _or_inf(x: float | None) -> float:
+    return -math.inf if x is None else x
 
 
 def _error_lines(path: Path) -> list[str]:

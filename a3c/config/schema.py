@@ -47,6 +47,11 @@ class StopConfig:
                              "'auto' (the env's reward_threshold) or 'none'")
     target_window: int = opt(20, "episodes in the running mean compared to --target-return",
                              minimum=1)
+    stop_on: str = opt("eval", "what stops a run at --target-return: 'eval' (the window "
+                       "reaching it starts an evaluation of the current parameters, "
+                       "--eval-episodes over the workers, and the run stops only if that "
+                       "reaches it too; it is then the final evaluation) or 'window' (the "
+                       "training window alone)", choices=("eval", "window"))
     eval_episodes: int = opt(20, "episodes of the final evaluation, spread over the workers (0 "
                              "skips it)", minimum=0)
     eval_every: int = opt(0, "also evaluate every this many env steps during training (eval/* "
@@ -151,6 +156,13 @@ class ActorCriticConfig:
     entropy_coef: float = opt(0.01, "entropy bonus coefficient", minimum=0.0)
     max_staleness: int = opt(16, "a3c, impala, pg: drop payloads computed more than this many "
                              "versions ago", minimum=0)
+    apply_batch: str = opt("1", "a3c and pg: what the learner does with gradients that "
+                           "queue up while it is busy: '1' applies each on its own, in arrival "
+                           "order (the A3C paper); 'auto' applies those that arrived together "
+                           "(up to 16) as one optimizer step, their transition-weighted mean as "
+                           "a2c combines its workers' (1.06x-1.53x the gradients/s of '1' "
+                           "with Pong-sized gradients, scripts/bench_scaling.py ceiling)",
+                           choices=("1", "auto"))
     sync_timeout: float = opt(5.0, "a2c and synchronous ppo: seconds a step waits for the "
                               "slowest live worker before going on without it (shorter than "
                               "--heartbeat-timeout; a worker that dies is dropped at once)",

@@ -56,6 +56,9 @@ HELP: dict[str, str] = {
     "charts/success_rate": "share of the interval's episodes that succeeded (envs that report "
                            "info['is_success'])",
     "eval/success_rate": "share of an evaluation's episodes that succeeded",
+    "transport/apply_batch": "payloads each optimizer step used, on average (a2c: the "
+                             "workers at a step; a3c and pg with --apply-batch auto: the "
+                             "gradients that arrived together)",
 }
 CHARTS = ("charts/episodic_return", "charts/episodic_length", "charts/return_window",
           "charts/episodes", "charts/SPS", "charts/updates_per_s", "charts/learning_rate")
@@ -65,7 +68,7 @@ SHARED = ("eval/mean_return", "eval/std_return", "eval/episodes", "transport/sta
           *(f"transport/rejected_{r}" for r in REJECT_COUNTERS), "transport/live_workers",
           "transport/bytes_in_per_s", "transport/bytes_out_per_s", "transport/bytes_per_update",
           "transport/worker_wait_frac", "charts/success_rate", "eval/success_rate",
-          "charts/env_errors")
+          "charts/env_errors", "transport/apply_batch")
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:

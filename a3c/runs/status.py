@@ -68,6 +68,12 @@ def plain_line(status: dict[str, Any]) -> str:
     if isinstance(ev, dict):  # episodes played of an evaluation running now
         fields["eval"] = f"{ev.get('done')}/{ev.get('total')}"
         fields["eval_s"] = _fmt(ev.get("elapsed_s"))
+        if ev.get("kind") == "confirm":
+            fields["eval"] += "(confirm)"
+    checks = status.get("confirmations") or []
+    if checks:  # evaluations that judged the window's reaching the target
+        fields["confirmations"] = len(checks)
+        fields["last_check"] = _ret(checks[-1].get("eval_mean"))
     return " ".join(f"{k}={v}" for k, v in fields.items())
 
 
@@ -88,6 +94,13 @@ def rich_table(status: dict[str, Any], processes: dict[str, str]) -> Any:
                  f"{_fmt(ev.get('elapsed_s'))}s")
     head.add_row(f"[bold]{status.get('algo', '?')}[/] on [bold]{status.get('env', '?')}[/]",
                  f"state: {status.get('state', 'starting')}", where)
+    checks = status.get("confirmations") or []
+    if checks:  # evaluations that judged the window's reaching the target
+        last = checks[-1]
+        verdict = "confirmed" if last.get("passed") else "not confirmed"
+        head.add_row("", f"target checks: {len(checks)}",
+                     f"last at {last.get('env_steps', 0):,} steps: "
+                     f"{_ret(last.get('eval_mean'))} ({verdict})")
     bar = ProgressBar(total=1.0, completed=frac, width=60)
     totals = Table(box=None, show_header=True, header_style="bold")
     cols = ["wall s", "steps", "steps/s", "updates", "upd/s", "return", "target", "episodes",

@@ -102,12 +102,15 @@ def test_periodic_and_final_evaluations_run_on_the_workers(tmp_path):
     out = cli("eval", "--checkpoint", str(run_dir / "checkpoints" / "best.pt"), "--episodes",
               "2", "--json", check=True)
     assert json.loads(out.stdout)["episodes"] == 2
-    # the final 20 episodes were played by the two workers, for the final version
+    # the final 20 episodes were played by the two workers, for the version the window's
+    # reaching the target was confirmed at (that evaluation is the final one)
     logs = [(run_dir / "logs" / f"worker-{i}.log").read_text() for i in (0, 1)]
     played = [re.findall(r"evaluated version (\d+): (\d+) episodes", log) for log in logs]
-    final = [int(n) for lines in played for v, n in lines if int(v) == s["updates"]]
+    version = s["confirmations"][-1]["version"]
+    final = [int(n) for lines in played for v, n in lines if int(v) == version]
     assert sorted(final) == [10, 10], played
-    assert "the stop rule judges the mean of the last 20 training episodes" in proc.stdout
+    assert "the window of 20 training episodes reaching the target starts this evaluation" \
+        in proc.stdout
     status = json.loads((run_dir / "status.json").read_text())
     assert status["state"] == "done" and status["sps"] is None  # no made-up rates at the end
 

@@ -37,10 +37,10 @@ def test_launch_two_workers_learns_cartpole(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert time.monotonic() - t0 < 180
     s = summary(run_dir)
-    assert s["solved"] and s["return_window"] >= 195, s
+    assert s["solved"] and s["confirmations"][-1]["window"] >= 195, s
     assert s["env_steps"] <= 1_500_000 and s["eval_episodes"] == 20
     assert s["eval_success_rate"] is None  # CartPole reports no info["is_success"]
-    assert "solved: mean return" in proc.stdout
+    assert "solved: the evaluation of the final parameters" in proc.stdout
 
 
 def test_hand_started_learner_and_workers_behave_like_launch(tmp_path):
@@ -65,7 +65,7 @@ def test_hand_started_learner_and_workers_behave_like_launch(tmp_path):
     assert workers.returncode == 0, w_out  # both exited because the learner said stop
     assert w_out.count("learner says stop (target)") == 2, w_out
     s = summary(run_dir)
-    assert s["solved"] and s["return_window"] >= 195, s
+    assert s["solved"] and s["confirmations"][-1]["window"] >= 195, s
     assert (run_dir / "metrics.csv").is_file()
     assert (run_dir / "checkpoints" / "index.json").is_file()
 
@@ -77,7 +77,7 @@ def test_lstm_core_learns_cartpole(tmp_path):
                "195", *BUDGET, timeout=180)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     s = summary(run_dir)
-    assert s["solved"] and s["return_window"] >= 195, s
+    assert s["solved"] and s["confirmations"][-1]["window"] >= 195, s
 
 
 def test_launch_restarts_a_killed_worker_and_still_solves(tmp_path):

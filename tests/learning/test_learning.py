@@ -21,7 +21,13 @@ def launch(tmp_path: Path, *args: str) -> dict:
     proc = cli("launch", "--workers", "2", "--plain", "--run-dir", str(run_dir), "--bind",
                f"tcp://127.0.0.1:{free_port()}", *args, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    return json.loads((run_dir / "summary.json").read_text())
+    s = json.loads((run_dir / "summary.json").read_text())
+    if s["solved"]:  # "solved" is what the final evaluation found, not the window alone
+        assert s["eval_return_mean"] >= s["target_return"], s
+        checks = s["confirmations"]
+        assert checks[-1]["passed"] and checks[-1]["eval_mean"] == round(s["eval_return_mean"], 4)
+        assert not any(c["passed"] for c in checks[:-1]), checks
+    return s
 
 
 @pytest.mark.parametrize("algo,budget", [
@@ -32,7 +38,7 @@ def launch(tmp_path: Path, *args: str) -> dict:
 def test_cartpole_reaches_195(tmp_path, algo, budget):
     s = launch(tmp_path, "--algo", algo, "--seed", "11", "--target-return", "195",
                "--total-steps", str(budget))
-    assert s["solved"] and s["return_window"] >= 195, s
+    assert s["solved"] and s["confirmations"][-1]["window"] >= 195, s
     assert s["algo"] == algo and s["env_steps"] <= budget + 10_000
 
 
@@ -43,8 +49,18 @@ def test_cartpole_reaches_195(tmp_path, algo, budget):
 def test_launch_with_two_workers_solves_cartpole(tmp_path, algo, budget):
     """`launch --workers 2 --algo X` as a user types it: CartPole-v1's own 475 threshold."""
     s = launch(tmp_path, "--algo", algo, "--seed", "12", "--eval-episodes", "5")
-    assert s["solved"] and s["return_window"] >= 475 and s["env_steps"] <= budget, s
+    assert s["solved"] and s["confirmations"][-1]["window"] >= 475 and s["env_steps"] <= budget, s
     assert s["algo"] == algo and s["eval_episodes"] == 5
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_solved_holds_under_an_evaluation(tmp_path, seed):
+    """`launch --algo pg` with CartPole's preset: with seed 1 the training window reached 475
+    after 0.48 s while the policy evaluated at 289 (2026-12-20). Now that window starts an
+    evaluation, and the run goes on until one reaches the target (checked in launch())."""
+    s = launch(tmp_path, "--algo", "pg", "--seed", str(seed))
+    assert s["solved"] and s["stop_reason"] == "target" and s["stop_on"] == "eval", s
+    assert s["eval_episodes"] == 20 and s["confirmations"], s
 
 
 def test_qlearn_solves_slippery_frozenlake_greedily(tmp_path):
@@ -66,9 +82,8 @@ def test_pendulum_continuous_torque_reaches_minus_250(tmp_path, algo, budget):
     s = launch(tmp_path, "--env", "Pendulum-v1", "--algo", algo, "--seed", "5",
                "--target-return", "-250", "--total-steps", str(budget),
                "--eval-episodes", "10")
-    assert s["solved"] and s["return_window"] >= -250, s
+    assert s["solved"] and s["confirmations"][-1]["window"] >= -250, s
     assert s["env_steps"] <= budget + 40_000
-    assert s["eval_return_mean"] > -600, s  # random torques: about -1200
 
 
 @pytest.mark.parametrize("env,target", [
@@ -80,5 +95,5 @@ def test_multi_discrete_and_multi_binary_actions_are_learned(tmp_path, env, targ
                "--optimizer", "adam", "--lr", "1e-3", "--gamma", "0.9", "--seed", "3",
                "--target-return", str(target), "--total-steps", "600000", "--eval-episodes",
                "10")
-    assert s["solved"] and s["return_window"] >= target, s
+    assert s["solved"] and s["confirmations"][-1]["window"] >= target, s
     assert s["eval_return_mean"] >= target - 1.5, s

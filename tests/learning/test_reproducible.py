@@ -51,3 +51,24 @@ def test_the_same_seed_gives_the_same_run(tmp_path, algo):
     assert first == second
     other = run(tmp_path, "other-seed", 8, args)
     assert other["params"] != first["params"]  # the fingerprint sees a different run
+
+
+def test_a_seeded_synchronous_run_stops_at_its_target_the_same_way(tmp_path):
+    """a2c with CartPole's preset and its 475 target: its episodes are booked in slot order
+    when each step is taken, the window is judged after each, the confirmation starts at the
+    step the window reached the target and holds the workers until it is judged, so two runs
+    stop at the same step with the same window (63.75 against 68.45 on 2026-12-20)."""
+    def stopped(name: str) -> dict:
+        run_dir = tmp_path / name
+        proc = cli("launch", "--plain", "--seed", "1", "--algo", "a2c", "--workers", "2",
+                   "--run-dir", str(run_dir), timeout=300)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        s = json.loads((run_dir / "summary.json").read_text())
+        assert s["solved"] and s["confirmations"][-1]["passed"], s
+        with (run_dir / "episodes.csv").open() as f:
+            order = [(r["return"], r["length"]) for r in csv.DictReader(f)]
+        return {**fingerprint(run_dir), "order": order,
+                **{k: s[k] for k in ("episodes", "return_window", "confirmations")}}
+
+    first, second = stopped("run1"), stopped("run2")
+    assert first == second

@@ -148,3 +148,39 @@ def test_every_rule_drops_payloads_by_one_staleness_bound(algo, flat, bound):
         out = rule.submit(b"w", Message("gradients", version=version, tensors=grad), 0.0,
                           {b"w"})
         assert (out.dropped, out.release, out.staleness, out.updates) == (1, [b"w"], [lag], 0)
+
+
+def grad_message(grad: np.ndarray, version: int, steps: int) -> Message:
+    from a3c.wire.protocol import GRADIENTS, Stats
+
+    return Message(GRADIENTS, version=version, body=Stats(steps=steps).to_body(),
+                   tensors={"grad": grad})
+
+
+def test_gradients_that_arrive_together_are_one_step_of_their_weighted_mean():
+    """--apply-batch auto: held until the socket loop's flush, then one optimizer step of the
+    transition-weighted mean (what a2c does with its workers' gradients); '1' steps at once."""
+    batched = make_rule(apply_batch="auto", lr_anneal=False)
+    one = make_rule(apply_batch="1", lr_anneal=False)
+    rng = np.random.default_rng(1)
+    grads = [rng.normal(size=batched.numel).astype(np.float32) for _ in range(3)]
+    steps = [10, 20, 30]
+    for i, (g, n) in enumerate(zip(grads, steps, strict=True)):
+        out = batched.submit(f"w{i}".encode(), grad_message(g, 0, n), 0.0, set())
+        assert out.updates == 0 and out.release == []  # held
+    assert batched.version == 0
+    out = batched.flush(0.0)
+    assert out.updates == 1 and out.applied == 3 and batched.version == 1
+    assert out.release == [b"w0", b"w1", b"w2"] and out.stats["apply_batch"] == 3
+    mean = sum(g * (n / 60) for g, n in zip(grads, steps, strict=True))
+    assert one.apply(mean.astype(np.float32), 0, 0.0).applied
+    np.testing.assert_allclose(batched.params(), one.params(), rtol=1e-5, atol=1e-7)
+    assert batched.flush(0.0).updates == 0  # nothing held
+    # a stale gradient is dropped at once, not held
+    stale = make_rule(apply_batch="auto", max_staleness=0)
+    stale.version = 3
+    out = stale.submit(b"w", grad_message(grads[0], 1, 10), 0.0, set())
+    assert out.dropped == 1 and out.release == [b"w"] and stale.pending == []
+    # '1': a step per gradient, on arrival
+    out = one.submit(b"w", grad_message(grads[0], one.version, 10), 0.0, set())
+    assert out.updates == 1 and out.applied == 1 and one.version == 2

@@ -85,6 +85,7 @@ def test_episodes_drive_the_stop_rule(server, worker):
     worker.hello()
     server.stop.target = 10.0
     server.stop.cfg.target_window = 3
+    server.stop.confirm = False  # --stop-on window
     # CartPole: a return is its length (reward 1 per step)
     worker.send(Message(P.STATS, run_id="run-1", body={"episodes": [[12.0, 12], [9.0, 9]]}))
     time.sleep(0.3)
@@ -94,6 +95,49 @@ def test_episodes_drive_the_stop_rule(server, worker):
     while server.stop.reason is None and time.time() < deadline:
         time.sleep(0.05)
     assert server.stop.reason == "target" and server.counters.episodes == 3
+
+
+def confirm_share(server, worker, returns: list[float]) -> Message:
+    """The next payload's answer is the confirmation's share; play it with ``returns``."""
+    n = server.rule.numel
+    worker.send(grad_msg(version=server.rule.version, tensors={"grad": np.zeros(n, np.float32)}))
+    share = worker.recv()
+    assert share.kind == P.EVAL and share.body["episodes"] == len(returns), share
+    episodes = [P.Episode(r, 10) for r in returns]
+    worker.send(Message(P.EVALUATED, run_id="run-1", body=P.evaluated_body(share.body["id"],
+                                                                           episodes)))
+    return worker.recv()
+
+
+def test_a_window_at_the_target_is_confirmed_by_an_evaluation_before_the_run_stops(server,
+                                                                                   worker):
+    worker.hello()
+    server.stop.target = 10.0
+    server.stop.cfg.target_window = 3
+    server.stop.cfg.eval_episodes = server.evaluator.cfg.stop.eval_episodes = 2
+    episodes = {"episodes": [[12.0, 12], [12.0, 12], [11.0, 11]]}
+    worker.send(Message(P.STATS, run_id="run-1", body=episodes))
+    wait_until(lambda: server.evaluator.current is not None)
+    assert server.evaluator.current.kind == "confirm" and server.stop.reason is None
+    # the evaluation falls short: training goes on, and the next check waits for a new window
+    assert confirm_share(server, worker, [4.0, 6.0]).kind == P.PARAMS
+    wait_until(lambda: server.stop.confirmations)
+    assert server.stop.reason is None
+    assert server.stop.confirmations == [{"env_steps": 0, "version": 0, "window": 35 / 3,
+                                          "eval_mean": 5.0,
+                                          "episodes": 2, "passed": False}]
+    worker.send(Message(P.STATS, run_id="run-1", body=episodes))
+    time.sleep(0.6)
+    assert server.evaluator.current is None  # 3 of the 5 new episodes it waits for
+    worker.send(Message(P.STATS, run_id="run-1", body={"episodes": [[13.0, 13], [13.0, 13]]}))
+    wait_until(lambda: server.evaluator.current is not None)
+    snapshot = server.evaluator.current.params.copy()
+    confirm_share(server, worker, [15.0, 11.0])
+    wait_until(lambda: server.stop.reason is not None)
+    assert server.stop.reason == "target" and server.stop.confirmations[-1]["passed"]
+    assert server.confirmation is not None
+    np.testing.assert_array_equal(server.confirmation.params, snapshot)
+    assert [e.ret for e in server.confirmation.episodes()] == [15.0, 11.0]
 
 
 def test_a_worker_of_this_run_is_taken_back_without_hello(server, worker):
