@@ -233,7 +233,7 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         "eval_success_rate": success_rate(played),
         "eval_greedy": cfg.stop.eval_greedy or run.rule.model.greedy_only,
         "target_window": cfg.stop.target_window, "stop_on": cfg.stop.stop_on,
-        "confirmations": run.stop.confirmations,
+        "confirmations": run.stop.confirmations, "reached_window": run.stop.reached_window,
         "best_eval": run.best,
         "checkpoint": str(newest) if newest else None,
         "final_checkpoint_written": ckpt is not None,

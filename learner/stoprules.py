@@ -9,6 +9,8 @@ from typing import Any
 
 from a3c.config.schema import StopConfig
 
+MAX_BACKOFF = 8  # windows of episodes between failed confirmations, at most
+
 
 class StopRules:
     """The stop rules of one run and the running window of training returns they judge.
@@ -17,7 +19,8 @@ class StopRules:
     window`` its reaching the target stops the run; under ``eval`` (the default) it asks for
     a confirmation (``wants_confirmation``), an evaluation of the current parameters that the
     socket loop runs and hands to ``confirmed``: the run stops only if that reaches the
-    target. After a failed confirmation the next waits for a new window of episodes."""
+    target. After a failed confirmation the next waits for a new window of episodes (twice as
+    many after each further failure, at most MAX_BACKOFF windows)."""
 
     def __init__(self, cfg: StopConfig, target: float | None, recent: Iterable[float] = ()):
         self.cfg = cfg
@@ -91,8 +94,14 @@ class StopRules:
         if passed:
             self.request("target")
         elif complete:
-            self.confirm_after = self.booked + max(self.cfg.target_window,
-                                                   self.cfg.eval_every_episodes)
+            # a new window of episodes first, twice as many after each failed check (at most
+            # MAX_BACKOFF windows): a run that hovers near its target does not spend as much
+            # time evaluating as training
+            failed = sum(1 for c in self.confirmations if c["episodes"] >= wanted
+                         and not c["passed"])
+            windows = min(2 ** (failed - 1), MAX_BACKOFF)
+            self.confirm_after = self.booked + windows * max(self.cfg.target_window,
+                                                             self.cfg.eval_every_episodes)
         else:
             self.reached = True  # judged again with all its episodes
         return passed

@@ -172,7 +172,9 @@ def test_a_signal_during_the_final_evaluation_still_writes_the_summary(tmp_path)
     run_dir = tmp_path / "run"
     launch = subprocess.Popen(
         [*PY, "launch", "--workers", "2", "--plain", "--run-dir", str(run_dir),
-         "--target-return", "30", "--eval-episodes", "5000", "--seed", "3"],
+         "--target-return", "30", "--eval-episodes", "5000", "--seed", "3",
+         # the window alone stops it: a confirmation would play these 5000 episodes first
+         "--stop-on", "window"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     try:
         wait_for(lambda: status_of(run_dir).get("state") == "evaluating", 120,

@@ -33,7 +33,8 @@ def train(tmp_path, algo: str, *flags: str, steps: int) -> dict:
 @pytest.mark.parametrize("algo", sorted(BUDGET))
 def test_an_lstm_solves_recall_and_a_memoryless_model_cannot(tmp_path, algo):
     s = train(tmp_path, algo, "--lstm", steps=BUDGET[algo])
-    assert s["solved"] and s["confirmations"][-1]["window"] >= TARGET, s
+    # (--eval-episodes 0: the window alone decides; the window it stopped at)
+    assert s["solved"] and s["reached_window"] >= TARGET and not s["confirmations"], s
     flat = train(tmp_path, algo, steps=s["env_steps"])
     # a quarter is the best a memoryless policy can do with 4 cues (0.15: 3.5 standard
     # deviations of a mean of 100 such episodes)

@@ -77,3 +77,21 @@ def test_without_evaluation_episodes_the_window_decides():
     for ret in (100, 100, 100, 100):
         r.add_return(ret)
     assert r.check(0, 0) == "target"
+
+
+def test_each_failed_confirmation_waits_twice_as_long():
+    r = rules()  # windows of max(4, 2) = 4 episodes
+    waits = []
+    for _ in range(5):
+        for ret in (100, 100, 100, 100):
+            r.add_return(ret)
+        n = 0
+        while not r.wants_confirmation():
+            r.add_return(100)
+            n += 1
+        waits.append(n)
+        r.confirming = True
+        r.confirmed(0, [0.0] * 10, 10)
+    # the first check as the window reached the target; then 1, 2, 4, 8 windows (less the
+    # 4 episodes each loop books first)
+    assert waits == [0, 0, 4, 12, 28]
