@@ -126,7 +126,9 @@ class LearnerServer:
                 self.handle(frames)
                 if self.stop.reason is not None and not self.final:
                     break
-            self.apply(self.rule.flush(self.run.progress()))  # what arrived together
+            held = self.rule.flush(self.run.progress())  # what arrived together, if held
+            if held.release:
+                self.apply(held)
             self.flush_replies()
 
     def handle(self, frames: list[zmq.Frame]) -> None:

@@ -35,6 +35,7 @@ class StopRules:
         self.confirm_after = 0  # booked episodes before the next confirmation may start
         self.confirmations: list[dict[str, Any]] = []
         self.reached_window: float | None = None
+        self.failed_checks = 0  # complete confirmations below the target
 
     def request(self, reason: str) -> None:
         """Stop for ``reason`` (the first reason given wins)."""
@@ -97,9 +98,8 @@ class StopRules:
             # a new window of episodes first, twice as many after each failed check (at most
             # MAX_BACKOFF windows): a run that hovers near its target does not spend as much
             # time evaluating as training
-            failed = sum(1 for c in self.confirmations if c["episodes"] >= wanted
-                         and not c["passed"])
-            windows = min(2 ** (failed - 1), MAX_BACKOFF)
+            self.failed_checks += 1
+            windows = min(2 ** (self.failed_checks - 1), MAX_BACKOFF)
             self.confirm_after = self.booked + windows * max(self.cfg.target_window,
                                                              self.cfg.eval_every_episodes)
         else:
