@@ -191,7 +191,7 @@ def _serve(run: LearnerRun, sock: zmq.Socket, endpoint: str, max_bytes: int,
 def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | None,
                t0: float) -> int:
     reporter = server.reporter
-    _install_signal_handlers(server)
+    signals = _install_signal_handlers(server)
     reason = server.serve()
     reporter.state = "stopping"
     reporter.write_metrics(time.monotonic())
@@ -210,14 +210,19 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         mean, std = mean_std([ep.ret for ep in played])
         log(f"evaluation over {len(played)} episodes (the confirmation at "
             f"{confirmed.env_steps:,} env steps): {mean:.2f} +/- {std:.2f}")
+    elif signals.skip_evaluation:
+        log("the final evaluation was skipped (a signal while stopping); the summary has none")
     elif reason not in ("interrupted", "checkpoint_failed", "env_error", "rejected"):
         try:
+            signals.interruptible = True
             played = _final_evaluation(run, server)
-        except KeyboardInterrupt:  # a second Ctrl-C or SIGTERM: the evaluation, not the summary
+        except KeyboardInterrupt:  # a signal while it played: the evaluation, not the summary
             log("the final evaluation was interrupted; the summary has none")
         except Exception as e:  # an env that fails here costs the evaluation, not the summary
             log(f"the final evaluation failed, the summary has none: {type(e).__name__}: {e}\n"
                 + traceback.format_exc())
+        finally:
+            signals.interruptible = False
     returns = [ep.ret for ep in played]
     server.stop_workers()
     cfg, folder = run.cfg, run.folder
@@ -319,18 +324,32 @@ def _thread_failed(args: threading.ExceptHookArgs) -> None:
         threading.__excepthook__(args)
 
 
-def _install_signal_handlers(server: LearnerServer) -> None:
-    """First SIGINT/SIGTERM: stop gracefully (final checkpoint). Second: stop now."""
+@dataclasses.dataclass
+class _Signals:
+    """What SIGINT/SIGTERM did once the run was stopping: ``interruptible`` while the final
+    evaluation plays (a signal then ends it), else ``skip_evaluation`` (it will not start)."""
+
+    interruptible: bool = False
+    skip_evaluation: bool = False
+
+
+def _install_signal_handlers(server: LearnerServer) -> _Signals:
+    """The first SIGINT/SIGTERM stops the run gracefully (final checkpoint, evaluation,
+    summary). One while it stops (a second, or the first after the budget ran out) costs the
+    final evaluation, never the final checkpoint or the summary."""
+    signals = _Signals()
 
     def handler(signum: int, frame: FrameType | None) -> None:
         if server.stop.reason is None:
             server.stop.request("interrupted")
             log(f"got signal {signum}; stopping after a final checkpoint")
-        else:
+        elif signals.interruptible:
             raise KeyboardInterrupt
+        elif not signals.skip_evaluation:
+            signals.skip_evaluation = True
+            log(f"got signal {signum} while stopping ({server.stop.reason}): the final "
+                "checkpoint and summary are written, the final evaluation is skipped")
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
-
-
-
+    return signals
