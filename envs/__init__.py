@@ -63,6 +63,7 @@ from envs.families import FAMILIES, Family, family_for
 from envs.spaces import (
     STRUCTURED,
     ActionMaskObservation,
+    PackedBox,
     PackObservations,
     has_action_masks,
     has_mask,
@@ -195,6 +196,17 @@ def env_info(spec: str, env_kwargs: dict[str, Any] | None = None) -> EnvInfo:
                        frame_stack(spec, env_kwargs), reward_range(spec, env, env_kwargs))
     finally:
         env.close()
+
+
+def observes_images(spec: str, env_kwargs: dict[str, Any] | None = None) -> bool:
+    """Whether ``spec``'s observations are, or hold, [C, H, W] images (what the model encodes
+    with a CNN): a pixel family's are; any other env is built once to see (never stepped)."""
+    if family_for(spec).pixel:
+        return True
+    space = env_info(spec, env_kwargs).observation_space
+    if isinstance(space, PackedBox):
+        return any(leaf.kind == "image" for leaf in space.leaves)
+    return isinstance(space, gym.spaces.Box) and len(space.shape) == 3
 
 
 def reward_range(spec: str, env: gym.Env, env_kwargs: dict[str, Any] | None = None

@@ -23,8 +23,8 @@ from typing import Any, NoReturn
 from a3c.app.launcher import launch
 from a3c.app.ray_backend import launch_ray
 from a3c.config.algorithms import ALGORITHMS
-from a3c.config.presets import defaults_for, preset_for
-from a3c.config.resolve import Resolved, describe, file_settings, resolve
+from a3c.config.presets import defaults_for, kind_defaults_for, preset_for
+from a3c.config.resolve import Resolved, describe, file_settings, model_kind, resolve
 from a3c.config.schema import (
     DEFAULTS,
     GROUPS,
@@ -150,7 +150,12 @@ def add_train_settings(parser: argparse.ArgumentParser, argv: Sequence[str]) -> 
     algo, env, use_preset, which = scan(argv)
     record = ALGORITHMS.get(algo, ALGORITHMS[TrainConfig.algo])
     preset, label = preset_for(env, record.name) if use_preset else ({}, "")
-    base = defaults_for(record.name, which if which in DEFAULTS else TrainConfig.defaults)[0]
+    named = which if which in DEFAULTS else TrainConfig.defaults
+    base = defaults_for(record.name, named)[0]
+    # the kind of model as the flags and the preset make it (a file's settings are not read)
+    kind = kind_defaults_for(record.name, named, lambda: model_kind(
+        {"env": env, **base, **preset, **({"lstm": True} if "--lstm" in argv else {})}))
+    base = {**base, **kind[0]}
     table = settings_of(TrainConfig).values()
     add_settings(parser, "training", [s for s in table if s.group is None], preset=preset,
                  preset_label=label, base=base)

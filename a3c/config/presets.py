@@ -16,7 +16,7 @@ optional families installed).
 from __future__ import annotations
 
 import functools
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,11 @@ from envs import FAMILIES, check_spec, family
 
 FOLDER = Path(__file__).with_name("presets")
 MEASURED = "defaults"  # the entry holding the algorithm's measured defaults
+# entries over `defaults` for one kind of model: ``defaults/vector`` (an MLP on vector
+# observations), ``defaults/image`` (a CNN, no LSTM), ``defaults/recurrent`` (--lstm);
+# beneath presets, files and flags
+KINDS = ("vector", "image", "recurrent")
+KINDED = tuple(f"{MEASURED}/{k}" for k in KINDS)
 PIXEL = "pixel"  # the entry beneath the families whose records say ``pixel``
 PAPER = "a3c-paper"
 
@@ -79,7 +84,8 @@ def paper_settings() -> dict[str, Any]:
     in every version before 2026-12-16) of every setting that some algorithm's measured
     defaults change. ``--defaults a3c-paper`` puts them beneath everything, and every preset
     carries them beneath its own, since presets were measured over them."""
-    names = sorted({k for a in ALGORITHMS for k in entries(a).get(MEASURED, {})})
+    names = sorted({k for a in ALGORITHMS for key in (MEASURED, *KINDED)
+                    for k in entries(a).get(key, {})})
     return {k: SETTINGS[k].default for k in names}
 
 
@@ -90,6 +96,19 @@ def defaults_for(algo: str, name: str) -> tuple[dict[str, Any], str]:
         return paper_settings(), f"defaults {PAPER}"
     values = entries(algorithm(algo).name).get(MEASURED, {})
     return (_copy(values), f"defaults {algo}") if values else ({}, "")
+
+
+def kind_defaults_for(algo: str, name: str, kind: Callable[[], str | None]
+                      ) -> tuple[dict[str, Any], str]:
+    """The measured defaults of ``algo`` for the run's kind of model (over ``defaults_for``'s)
+    and their label, e.g. ``defaults ppo/vector``; none under ``--defaults a3c-paper``.
+    ``kind()`` (it may build the env) is asked only when ``algo`` has such entries."""
+    table = entries(algorithm(algo).name)
+    if name == PAPER or not any(k in table for k in KINDED):
+        return {}, ""
+    which = kind()
+    values = table.get(f"{MEASURED}/{which}", {}) if which else {}
+    return (_copy(values), f"defaults {algo}/{which}") if values else ({}, "")
 
 
 def preset_for(env: str, algo: str) -> tuple[dict[str, Any], str]:
@@ -112,7 +131,7 @@ def unknown_keys(algo: str) -> list[str]:
     claims (a misspelt env id would never be used)."""
     out = []
     for key in entries(algo):
-        if key in (MEASURED, PIXEL) or key in FAMILIES:
+        if key in (MEASURED, *KINDED, PIXEL) or key in FAMILIES:
             continue
         try:
             check_spec(key)

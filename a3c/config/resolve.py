@@ -1,7 +1,8 @@
 """A run's configuration from its layers, with where each value came from.
 
 defaults (the dataclasses', then the algorithm's measured ones or a named profile, by
-``--defaults``) < preset for (--env, --algo) (or, resuming, the run's own config.yaml) < the
+``--defaults``, then the measured ones for the run's kind of model: ``model_kind``) < preset
+for (--env, --algo) (or, resuming, the run's own config.yaml) < the
 ``--config`` file < flags. ``a3c config`` prints the result; ``launch`` and ``a3c learner``
 run it. A dict setting (``env_kwargs``) merges key by key across the layers (a flag's
 ``{"crop": null}`` keeps a preset's ``frame_stack``). Settings of groups the algorithm does
@@ -21,7 +22,7 @@ from typing import Any
 import yaml
 
 from a3c.config.algorithms import ALGORITHMS, algorithm
-from a3c.config.presets import defaults_for, preset_for
+from a3c.config.presets import defaults_for, kind_defaults_for, preset_for
 from a3c.config.schema import GROUPS, LaunchOptions, LearnerOptions, TrainConfig
 from a3c.config.settings import (
     SETTINGS,
@@ -37,6 +38,7 @@ from a3c.config.settings import (
     train_config,
 )
 from a3c.errors import UserError
+from envs import observes_images
 
 DEFAULT = "default"
 FLAG = "flag"
@@ -104,21 +106,19 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
     else:
         env = str(given.get("env", TrainConfig.env))
         algo = algorithm(str(given.get("algo", TrainConfig.algo))).name
-        layers.append(defaults_for(algo, _defaults_named(given))[::-1])
+        named = _defaults_named(given)
+        layers.append(defaults_for(algo, named)[::-1])
         if preset:
             layers.append(preset_for(env, algo)[::-1])
     _check_file_values(file, file_label)
     layers += [(f"--config {file_label}", file), (FLAG, flags)]
-    values: dict[str, Any] = {}
-    sources: dict[str, str] = {}
-    for label, layer in layers:
-        for name, raw in layer.items():
-            source = label
-            setting = SETTINGS.get(name)  # launch and learner options are not settings
-            if setting and isinstance(setting.default, dict) and values.get(name):  # key by key
-                raw = {**coerce(setting, values[name]), **coerce(setting, raw)}
-                source = f"{sources[name]} < {label}"
-            values[name], sources[name] = raw, source
+    values, sources = _merge(layers)
+    if not given.get("resume"):
+        # the defaults of the run's kind of model, decided on every other layer, sit on the
+        # measured defaults (a3c.config.presets.kind_defaults_for)
+        kind = kind_defaults_for(algo, named, lambda: model_kind(values))
+        if kind[1]:
+            values, sources = _merge([layers[0], kind[::-1], *layers[1:]])
     cfg = train_config({k: v for k, v in values.items() if k in SETTINGS})
     _check_groups(cfg.algo, given, sources)
 
@@ -132,6 +132,36 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
                    for cls in (TrainConfig, LearnerOptions, LaunchOptions)
                    for name in settings_of(cls)}
     return out
+
+
+def _merge(layers: list[tuple[str, Mapping[str, Any]]]) -> tuple[dict[str, Any], dict[str, str]]:
+    """The raw values of ``layers`` (lowest first) and the label each came from."""
+    values: dict[str, Any] = {}
+    sources: dict[str, str] = {}
+    for label, layer in layers:
+        for name, raw in layer.items():
+            source = label
+            setting = SETTINGS.get(name)  # launch and learner options are not settings
+            if setting and isinstance(setting.default, dict) and values.get(name):  # key by key
+                raw = {**coerce(setting, values[name]), **coerce(setting, raw)}
+                source = f"{sources[name]} < {label}"
+            values[name], sources[name] = raw, source
+    return values, sources
+
+
+def model_kind(values: Mapping[str, Any]) -> str | None:
+    """The kind of model the merged raw ``values`` make (a3c.config.presets.KINDS):
+    ``recurrent`` with an LSTM, else ``image`` when the env's observations are (or hold)
+    images, else ``vector``; None when the env cannot be looked at here (its error is the
+    learner's to report, as without kinds)."""
+    if coerce(SETTINGS["lstm"], values.get("lstm", SETTINGS["lstm"].default)):
+        return "recurrent"
+    try:
+        kwargs = coerce(SETTINGS["env_kwargs"], values.get("env_kwargs") or {})
+        images = observes_images(str(values.get("env", TrainConfig.env)), kwargs)
+    except Exception:  # noqa: BLE001 - any failure of a user's env: no kind, no guess
+        return None
+    return "image" if images else "vector"
 
 
 def _defaults_named(given: Mapping[str, Any]) -> str:
@@ -210,7 +240,7 @@ def describe(r: Resolved) -> str:
         rows.append((title, names))
     width = max(len(n) for n in SETTINGS) + 2
     base = (f"the run's config.yaml ({r.learner.resume})" if r.learner.resume
-            else f"defaults < --defaults {r.cfg.defaults} < preset")
+            else f"defaults < --defaults {r.cfg.defaults} (< its kind of model) < preset")
     lines = [f"# {r.cfg.algo} on {r.cfg.env}: {base} < --config < flags"]
     for title, names in rows:
         lines.append(f"{title}:")

@@ -17,6 +17,7 @@ def script(name: str):
     spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # its dataclasses look their module up
     spec.loader.exec_module(module)
     return module
 
@@ -78,3 +79,30 @@ def test_bench_cartpole_draws_every_candidate_and_seed_as_the_stop_rule_sees_it(
     assert x == list(range(10, 410, 10))
     assert y[0] == 1.0 and y[-1] == sum(range(21, 41)) / 20  # the mean of the last 20
     assert drawn[2][2] == [1.0, 2.0]
+
+
+def test_bench_suite_judges_the_best_of_each_side_and_counts_failed_seeds_out():
+    """The README's table: per env the best of ours against the best of SB3's, met only at
+    SB3's evaluation or above in at most half its training time; a failed seed is no zero."""
+    bench = script("bench_suite")
+    cartpole = next(e for e in bench.SUITE if e.env == "CartPole-v1")
+    ok = [{"eval": 500.0, "train_s": 30.0, "sps": 3000.0}, {"eval": 480.0, "train_s": 40.0,
+                                                           "sps": 3000.0}]
+    cells = [bench.Cell("CartPole-v1", "ours", "ppo", [*ok, {"error": "x"}]),
+             bench.Cell("CartPole-v1", "ours", "a3c", [{"eval": 300.0, "train_s": 5.0,
+                                                         "sps": 20000.0}]),
+             bench.Cell("CartPole-v1", "sb3", "ppo", [{"eval": 490.0, "train_s": 100.0,
+                                                        "sps": 1000.0}]),
+             bench.Cell("CartPole-v1", "sb3", "a2c", [{"error": "diverged"}])]
+    (row,) = bench.verdicts(cells, [cartpole], quick=True)
+    assert row["ours"] == "ppo" and row["ours_eval"] == 490.0 and row["seeds"] == 2
+    assert row["sb3"] == "ppo" and row["wall_ratio"] == 0.35 and row["met"]
+    assert row["steps"] == cartpole.steps // 2  # --quick halves the budget
+    assert "| ppo 490.0 +/- 10.0 | ppo 490.0 +/- 0.0 | 0.35x | yes |" in bench.markdown([row])
+    cells[2].results[0]["train_s"] = 60.0  # ours in more than half SB3's time: not met
+    assert not bench.verdicts(cells, [cartpole], quick=False)[0]["met"]
+    assert "1 failed: x" in cells[0].line()
+    # every env of the suite is one our algorithms and SB3's accept
+    assert all(e.ours and e.sb3 for e in bench.SUITE)
+    assert {e.env for e in bench.SUITE if e.memory} == {f"tests.memory_env:{t}"
+                                                        for t in ("Recall", "TMaze", "Count")}

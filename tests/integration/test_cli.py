@@ -86,6 +86,42 @@ def test_precedence_defaults_preset_file_flags_with_their_sources(tmp_path):
         parse("--defaults", "tuned")
 
 
+def test_the_defaults_of_a_kind_of_model_sit_between_the_defaults_and_the_preset(tmp_path,
+                                                                                 capsys):
+    """PPO's defaults for an MLP on vectors (SB3's gradient steps per sample) apply to a model
+    with no LSTM (wherever --lstm comes from: flag, file, preset) and no CNN (an env of images,
+    looked at once), and never over a preset's own."""
+    ff = entries("ppo")["defaults/vector"]
+    r = resolved(parse("--algo", "ppo", "--env", "LunarLander-v3"))
+    assert r.cfg.ppo.epochs == ff["epochs"] and r.cfg.t_max == ff["t_max"] != 32
+    assert r.sources["epochs"] == "defaults ppo/vector"
+    assert r.sources["lr"] == "defaults ppo" and not r.cfg.model.shared_encoder
+    for how in (("--lstm",), ("--config", str(tmp_path / "lstm.yaml"))):
+        (tmp_path / "lstm.yaml").write_text("lstm: true\n")
+        r = resolved(parse("--algo", "ppo", "--env", "LunarLander-v3", *how))
+        assert r.cfg.model.lstm and r.cfg.model.shared_encoder and r.cfg.t_max == 32, how
+        assert r.cfg.ppo.epochs == 4 and r.sources["epochs"] == "default", how
+    # an env of images (a CNN, no preset) keeps the defaults
+    r = resolved(parse("--algo", "ppo", "--env", "tests.dot_env:Dot"))
+    assert r.cfg.ppo.epochs == 4 and r.cfg.t_max == 32 and r.sources["epochs"] == "default"
+    # an env that cannot be built here gets no kind: the learner reports its error
+    r = resolved(parse("--algo", "ppo", "--env", "tests.no_such_module:Env"))
+    assert r.cfg.ppo.epochs == 4
+    # a pixel env's preset has an LSTM: the recurrent kind beneath it; its own values win
+    r = resolved(parse("--algo", "ppo", "--env", "mario:SuperMarioBros-1-1-v0"))
+    assert r.cfg.model.lstm and r.cfg.ppo.minibatches == 4 and r.cfg.t_max == 128
+    # a preset of a vector env sets its own, over the paper's, never the kind's
+    r = resolved(parse("--algo", "ppo", "--env", "CartPole-v1"))
+    assert r.cfg.ppo.minibatches == 1 and r.sources["minibatches"] == "preset CartPole-v1/ppo"
+    r = resolved(parse("--algo", "ppo", "--env", "Acrobot-v1", "--defaults", "a3c-paper"))
+    assert r.cfg.ppo.epochs == 4 and r.sources["epochs"] == "defaults a3c-paper"
+    # --help shows the kind's values as the defaults
+    text = " ".join(launch_help(capsys, "--algo", "ppo", "--no-preset").split())
+    assert f"before each payload (default: {ff['t_max']})" in text
+    text = " ".join(launch_help(capsys, "--algo", "ppo", "--no-preset", "--lstm").split())
+    assert "before each payload (default: 32)" in text
+
+
 def test_env_kwargs_merge_key_by_key_across_the_layers(tmp_path):
     """A flag's env kwargs add to a preset's rather than replace them (DQN's stacked frames
     survive a crop), a later layer's key wins, and the source names every layer it took."""

@@ -1,11 +1,13 @@
 # ppo's presets (proximal policy optimization), read by a3c/config/presets.py.
 #
 # Keys: `defaults` is the algorithm's measured defaults (--defaults measured), beneath every
-# preset, file and flag. Every other key is a preset for the env id it names, or for every env
-# of the family it names (a3c envs lists them; `pixel`: every family of 84x84 frames); an
-# env's entry sits on its family's, a family's on `pixel`, and all on the a3c-paper settings
-# they were measured over. One line above each says what measured it; the experiments behind
-# them are in docs/benchmarks/presets.md and the git history.
+# preset, file and flag; `defaults/vector`, `defaults/image` and `defaults/recurrent` sit on
+# it for a run whose model is an MLP on vectors, a CNN without an LSTM, or has an LSTM. Every
+# other key is a preset for the env id it names, or for every env of the family it names (a3c
+# envs lists them; `pixel`: every family of 84x84 frames); an env's entry sits on its
+# family's, a family's on `pixel`, and all on the a3c-paper settings they were measured over.
+# One line above each says what measured it; the experiments behind them are in
+# docs/benchmarks/presets.md and the git history.
 
 # bench_defaults.py's suite: the LSTM solved Recall and the T-maze in 57k and 35k env steps (none in 60 s with 128-step rollouts)
 defaults:
@@ -16,6 +18,17 @@ defaults:
   pixel_norm: frame
   t_max: 32
   gae_lambda: 0.95
+
+# SB3's gradient steps per sample (2,048-sample batches over 2 workers x 8 envs, 10 epochs of
+# 64, a separate value network): LunarLander-v3 evaluation 251 +/- 37 at 1.5M env steps, 473 s
+# (the `defaults` alone: 128.6 at 4.4M). An LSTM or a CNN keeps `defaults`: the learner's
+# unroll bounds it (Recall: 52.9k env steps in 32 s, against 26.9k in 96 s with these; the
+# pixel dot: 9k in 13 s, against not solved in 100 s)
+defaults/vector:
+  t_max: 128
+  minibatches: 32
+  epochs: 10
+  shared_encoder: false
 
 # CleanRL's Atari settings on the CNN-LSTM: Mario 1-1 flag in 55% of 20 evaluation episodes after 60 min
 pixel:

@@ -1,0 +1,262 @@
+#!/usr/bin/env python
+"""Benchmark: the standard suite with defaults only, ours against stable-baselines3's defaults.
+
+Each cell is one algorithm on one env for a fixed env-step budget, 3 seeds (``--seeds``), in
+this one run: ours as ``launch --workers 2 --no-preset`` runs it (no tuning flag: the env, the
+algorithm, the seed, the budget; ``--lstm`` on the memory tasks), against stable-baselines3's
+``PPO("MlpPolicy", env)``, ``A2C(...)`` and, on discrete actions, ``DQN(...)`` with every
+setting left at SB3's default (one env, as ``PPO("MlpPolicy", "CartPole-v1")`` makes; on the
+memory tasks sb3-contrib's ``RecurrentPPO("MlpLstmPolicy", env)`` too, when installed).
+
+Reported per cell: the final evaluation over 20 episodes (ours: the run's final evaluation, as
+its summary has it; SB3: ``evaluate_policy``, its default deterministic actions), mean +/- std
+over the seeds, training env steps/s and training seconds (medians over the seeds). Per env:
+the best of ours against the best of SB3's, "met" when ours is at least SB3's evaluation and
+its training seconds at most 0.5x SB3's. ``--markdown`` prints that table as the README has it.
+
+SB3 keeps torch's default thread count (2 here), as a user would run it; ours one thread per
+process. Where SB3 would take more than 20 minutes a cell here (MuJoCo), use ``--seeds 1``
+for those envs and quote the published figures (the README does).
+
+    pip install -e ".[bench,box2d,mujoco,minatar]"
+    python scripts/bench_suite.py --quick --only CartPole-v1,Acrobot-v1      # about 15 minutes
+    python scripts/bench_suite.py --only LunarLander-v3 --ours ppo,a3c --sb3 ppo
+    python scripts/bench_suite.py --json suite.json --markdown               # many hours
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchlib import ROOT, launch  # noqa: E402
+
+EVAL_EPISODES = 20
+OURS_DISCRETE = ("a3c", "a2c", "ppo", "impala", "dqn")
+OURS_CONTINUOUS = ("a3c", "a2c", "ppo", "impala")
+OURS_MEMORY = ("a3c", "a2c", "ppo", "impala")
+
+
+@dataclass(frozen=True)
+class Env:
+    env: str
+    steps: int  # env steps (MinAtar: frames, one per step)
+    discrete: bool
+    memory: bool = False  # ours with --lstm; SB3's memoryless defaults and RecurrentPPO
+
+    @property
+    def ours(self) -> tuple[str, ...]:
+        return OURS_MEMORY if self.memory else OURS_DISCRETE if self.discrete \
+            else OURS_CONTINUOUS
+
+    @property
+    def sb3(self) -> tuple[str, ...]:
+        return (("ppo", "a2c", "dqn") if self.discrete else ("ppo", "a2c")) \
+            + (("recurrentppo",) if self.memory else ())
+
+
+SUITE = (
+    Env("CartPole-v1", 200_000, True),
+    Env("Acrobot-v1", 200_000, True),
+    Env("LunarLander-v3", 1_000_000, True),
+    Env("MountainCar-v0", 1_000_000, True),
+    Env("Pendulum-v1", 300_000, False),
+    Env("LunarLanderContinuous-v3", 1_000_000, False),
+    Env("BipedalWalker-v3", 2_000_000, False),
+    Env("HalfCheetah-v5", 1_000_000, False),
+    Env("Hopper-v5", 1_000_000, False),
+    Env("MinAtar/Breakout-v1", 5_000_000, True),
+    Env("tests.memory_env:Recall", 500_000, True, memory=True),
+    Env("tests.memory_env:TMaze", 500_000, True, memory=True),
+    Env("tests.memory_env:Count", 500_000, True, memory=True),
+)
+
+
+def sb3_child(algo: str, spec: str, seed: int, steps: int) -> None:
+    """Train one SB3 model with its defaults on ``spec``; print one JSON line."""
+    sys.path.insert(0, str(ROOT))
+    import numpy as np
+    from stable_baselines3 import A2C, DQN, PPO
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    from envs import make_env
+
+    classes = {"ppo": PPO, "a2c": A2C, "dqn": DQN}
+    policy = "MlpPolicy"
+    if algo == "recurrentppo":
+        from sb3_contrib import RecurrentPPO
+
+        classes["recurrentppo"], policy = RecurrentPPO, "MlpLstmPolicy"
+    env = Monitor(make_env(spec, training=False))
+    t0 = time.monotonic()
+    model = classes[algo](policy, env, seed=seed, verbose=0)
+    model.learn(total_timesteps=steps)
+    train_s = time.monotonic() - t0
+    eval_env = Monitor(make_env(spec, training=False))
+    eval_env.reset(seed=seed + 10_000)
+    rewards, _ = evaluate_policy(model, eval_env, n_eval_episodes=EVAL_EPISODES,
+                                 return_episode_rewards=True)
+    print(json.dumps({"eval": float(np.mean(rewards)), "train_s": train_s,
+                      "sps": steps / max(train_s, 1e-9)}), flush=True)
+
+
+def run_sb3(algo: str, e: Env, seed: int, steps: int) -> dict:
+    cmd = [sys.executable, __file__, "--sb3-child", algo, e.env, str(seed), str(steps)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        tail = (proc.stderr.strip().splitlines() or ["failed"])[-1]
+        return {"error": tail}
+    return json.loads(lines[-1])
+
+
+def run_ours(algo: str, e: Env, seed: int, steps: int, extra: list[str]) -> dict:
+    run_dir = Path(tempfile.mkdtemp(prefix="bench-suite-")) / "run"
+    args = ["--workers", "2", "--no-preset", "--env", e.env, "--algo", algo,
+            "--seed", str(seed), "--total-steps", str(steps), "--target-return", "none",
+            "--eval-episodes", str(EVAL_EPISODES), "--bind", "tcp://127.0.0.1:*"]
+    if e.memory:
+        args.append("--lstm")
+    try:
+        run = launch(run_dir, *args, *extra, timeout=6 * 3600)
+    except RuntimeError as err:
+        last = str(err).strip().splitlines()[-1:]
+        return {"error": last[0] if last else "failed"}
+    s = run.summary
+    if s.get("eval_return_mean") is None:
+        return {"error": f"no final evaluation ({s.get('stop_reason')})"}
+    return {"eval": float(s["eval_return_mean"]), "train_s": float(s["wall_s"]),
+            "sps": s["env_steps"] / max(float(s["wall_s"]), 1e-9), "run_dir": str(run_dir)}
+
+
+@dataclass
+class Cell:
+    env: str
+    who: str  # "ours" or "sb3"
+    algo: str
+    results: list[dict]
+
+    def ok(self) -> list[dict]:
+        return [r for r in self.results if "error" not in r]
+
+    def mean_std(self) -> tuple[float, float]:
+        evals = [r["eval"] for r in self.ok()]
+        if not evals:
+            return math.nan, math.nan
+        return statistics.fmean(evals), statistics.pstdev(evals)
+
+    def median(self, key: str) -> float:
+        values = [r[key] for r in self.ok()]
+        return statistics.median(values) if values else math.nan
+
+    def line(self) -> str:
+        m, s = self.mean_std()
+        errors = [r["error"] for r in self.results if "error" in r]
+        name = f"{'ours' if self.who == 'ours' else 'SB3'} {self.algo}"
+        return (f"{self.env:<26}{name:<18}{m:>9.2f} +/- {s:<8.2f}{self.median('sps'):>9,.0f}"
+                f"{self.median('train_s'):>9.1f}"
+                + (f"   {len(errors)} failed: {errors[-1]}" if errors else ""))
+
+
+def best(cells: list[Cell]) -> Cell | None:
+    scored = [c for c in cells if c.ok()]
+    return max(scored, key=lambda c: c.mean_std()[0]) if scored else None
+
+
+def verdicts(cells: list[Cell], envs: list[Env], quick: bool) -> list[dict]:
+    out = []
+    for e in envs:
+        ours = best([c for c in cells if c.env == e.env and c.who == "ours"])
+        sb3 = best([c for c in cells if c.env == e.env and c.who == "sb3"])
+        if ours is None or sb3 is None:
+            continue
+        om, osd = ours.mean_std()
+        sm, ssd = sb3.mean_std()
+        ratio = ours.median("train_s") / sb3.median("train_s")
+        out.append({"env": e.env, "steps": e.steps // 2 if quick else e.steps,
+                    "ours": ours.algo, "ours_eval": om, "ours_std": osd,
+                    "sb3": sb3.algo, "sb3_eval": sm, "sb3_std": ssd,
+                    "wall_ratio": ratio, "met": om >= sm and ratio <= 0.5,
+                    "seeds": len(ours.ok())})
+    return out
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = ["| env | env steps | ours (best, defaults) | SB3 defaults (best) | "
+             "our wall-clock / SB3's | met |", "|---|---:|---|---|---:|---|"]
+    for r in rows:
+        lines.append(f"| {r['env']} | {r['steps']:,} | {r['ours']} {r['ours_eval']:.1f} +/- "
+                     f"{r['ours_std']:.1f} | {r['sb3']} {r['sb3_eval']:.1f} +/- "
+                     f"{r['sb3_std']:.1f} | {r['wall_ratio']:.2f}x | "
+                     f"{'yes' if r['met'] else 'no'} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--sb3-child":
+        algo, spec, seed, steps = sys.argv[2:6]
+        sb3_child(algo, spec, int(seed), int(steps))
+        return
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--only", default="", help="comma list of env ids (default: the suite)")
+    p.add_argument("--ours", default=",".join(OURS_DISCRETE),
+                   help="our algorithms to run (each where the env accepts it)")
+    p.add_argument("--sb3", default="ppo,a2c,dqn,recurrentppo",
+                   help="SB3's algorithms to run ('none': ours only)")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--quick", action="store_true", help="one seed, half the budgets")
+    p.add_argument("--json", default="", help="also write every result to this file")
+    p.add_argument("--markdown", action="store_true", help="print the README's table")
+    p.add_argument("extra", nargs="*", help="launch flags for each of our runs, after --")
+    a = p.parse_args()
+    by_id = {e.env: e for e in SUITE}
+    names = [n for n in a.only.split(",") if n] or list(by_id)
+    unknown = [n for n in names if n not in by_id]
+    if unknown:
+        p.error(f"unknown envs {unknown}; the suite: {', '.join(by_id)}")
+    seeds = 1 if a.quick else a.seeds
+    ours = [x for x in a.ours.split(",") if x]
+    sb3 = [] if a.sb3 == "none" else [x for x in a.sb3.split(",") if x]
+    envs = [by_id[n] for n in names]
+    cells: list[Cell] = []
+    print(f"{'env':<26}{'algorithm':<18}{'evaluation (seeds)':>20}{'steps/s':>9}"
+          f"{'train s':>9}", flush=True)
+    for e in envs:
+        steps = e.steps // 2 if a.quick else e.steps
+        plan = [("ours", x) for x in e.ours if x in ours] + \
+               [("sb3", x) for x in e.sb3 if x in sb3]
+        for who, algo in plan:
+            cell = Cell(e.env, who, algo, [])
+            for seed in range(1, seeds + 1):
+                cell.results.append(run_ours(algo, e, seed, steps, a.extra) if who == "ours"
+                                    else run_sb3(algo, e, seed, steps))
+            cells.append(cell)
+            print(cell.line(), flush=True)
+            if a.json:
+                Path(a.json).write_text(json.dumps(
+                    [{"env": c.env, "who": c.who, "algo": c.algo, "results": c.results}
+                     for c in cells], indent=1))
+    rows = verdicts(cells, envs, a.quick)
+    print("\nper env, the best of ours against the best of SB3's (ratio: our training "
+          "seconds / SB3's; met: evaluation at least SB3's in at most 0.5x its time):")
+    for r in rows:
+        print(f"  {r['env']:<26} ours {r['ours']} {r['ours_eval']:.2f}, SB3 {r['sb3']} "
+              f"{r['sb3_eval']:.2f}, {r['wall_ratio']:.2f}x: {'met' if r['met'] else 'not met'}")
+    if rows:
+        print(f"  met on {sum(r['met'] for r in rows)} of {len(rows)} envs")
+    if a.markdown and rows:
+        print("\n" + markdown(rows))
+
+
+if __name__ == "__main__":
+    main()
