@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from a3c.config.schema import TrainConfig
 from a3c.nn.models import Model
@@ -47,18 +48,20 @@ class A3CRule(Rule):
     def __init__(self, model: Model, cfg: TrainConfig, env: EnvInfo):
         super().__init__(model, cfg, env)
         self.batching = cfg.ac.apply_batch == "auto"
-        self.pending: list[tuple[bytes, np.ndarray, int, int]] = []  # worker, grad, weight, lag
+        # worker, gradient, weight, lag, the gradient's norm as decoded
+        self.pending: list[tuple[bytes, np.ndarray, int, int, float | None]] = []
 
     def check(self, msg: Message) -> None:
         check_gradients(msg, self.numel)
 
-    def apply(self, grad: np.ndarray, version: int, progress: float) -> Applied:
-        """Apply a flat gradient computed at parameter ``version`` unless it is too stale."""
+    def apply(self, grad: np.ndarray, version: int, progress: float,
+              norm: float | None = None) -> Applied:
+        """Apply a flat gradient computed at parameter ``version`` unless it is too stale
+        (``norm``: its L2 norm, if known)."""
         staleness, why = self.staleness(version, self.cfg.ac.max_staleness)
         if why:
             return Applied(False, staleness, reason=why)
-        self.flat.set_grad(grad)
-        norm, lr = self.step(progress)
+        norm, lr = self.step(progress, grad, norm)
         self.version += 1
         return Applied(True, staleness, norm, lr)
 
@@ -70,9 +73,10 @@ class A3CRule(Rule):
                 return Outcome.drop(worker, staleness)
             # the decoded array is kept as it is (no copy) until the batch is applied
             weight = max(parse_stats(msg.body).steps, 1)
-            self.pending.append((worker, msg.tensors["grad"], weight, staleness))
+            self.pending.append((worker, msg.tensors["grad"], weight, staleness,
+                                 msg.norms.get("grad")))
             return self.flush(progress) if len(self.pending) >= MAX_APPLY_BATCH else Outcome()
-        result = self.apply(msg.tensors["grad"], msg.version, progress)
+        result = self.apply(msg.tensors["grad"], msg.version, progress, msg.norms.get("grad"))
         if not result.applied:
             return Outcome.drop(worker, result.staleness)
         return Outcome(release=[worker], updates=1, staleness=[result.staleness],
@@ -85,16 +89,17 @@ class A3CRule(Rule):
         if not pending:
             return Outcome()
         if len(pending) == 1:  # exactly the step of one gradient on arrival
-            self.flat.set_grad(pending[0][1])
+            _, grad, _, _, known = pending[0]
+            norm, _ = self.step(progress, grad, known)
         else:
-            combine(self, [(g, w) for _, g, w, _ in pending])
-        norm, _ = self.step(progress)
+            combine(self, [(g, w) for _, g, w, *_ in pending])
+            norm, _ = self.step(progress)
         self.version += 1
         credit: dict[bytes, int] = {}
         for worker, *_ in pending:
             credit[worker] = credit.get(worker, 0) + 1
         return Outcome(release=[w for w, *_ in pending], updates=1,
-                       staleness=[lag for *_, lag in pending],
+                       staleness=[lag for _, _, _, lag, _ in pending],
                        stats={"grad_norm": norm, "apply_batch": float(len(pending))},
                        per_worker=credit, applied=len(pending))
 
@@ -103,8 +108,9 @@ def combine(rule: Rule, grads: list[tuple[np.ndarray, int]]) -> None:
     """The transitions-weighted mean of flat gradients, summed in the rule's flat gradient
     buffer on its device (each added straight from its decoded array: no copy on the host)."""
     total = sum(w for _, w in grads)
-    rule.flat.zero_grad()
-    for g, w in grads:
+    (first, w0), *rest = grads
+    torch.mul(rule.tensor(first), w0 / total, out=rule.flat.grad)
+    for g, w in rest:
         rule.flat.grad.add_(rule.tensor(g), alpha=w / total)
 
 

@@ -8,6 +8,8 @@ v+1. Rules never touch sockets.
 
 from __future__ import annotations
 
+import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
@@ -117,16 +119,34 @@ class Rule:
             barrier.expected = n
 
     def tensor(self, x: np.ndarray) -> torch.Tensor:
-        """A payload's array as a tensor on the learner's device."""
-        t = torch.from_numpy(np.ascontiguousarray(x))
+        """A payload's array as a tensor on the learner's device (on the CPU, over the
+        received buffer: read, never written)."""
+        with warnings.catch_warnings():  # a received frame is read-only, and only read
+            warnings.simplefilter("ignore", UserWarning)
+            t = torch.from_numpy(np.ascontiguousarray(x))
         return t if self.device.type == "cpu" else t.to(self.device, non_blocking=True)
 
-    def step(self, progress: float) -> tuple[float, float]:
-        """Clip the gradient in the flat buffer and take one optimizer step; (norm, lr)."""
-        norm = clip_grad_norm(self.flat.grad, self.cfg.optim.max_grad_norm)
+    def step(self, progress: float, grad: np.ndarray | None = None,
+             norm: float | None = None) -> tuple[float, float]:
+        """Clip the gradient and take one optimizer step; (norm before clipping, lr). The
+        gradient is the flat buffer's (clipped in place), or ``grad`` (a received one, whose
+        ``norm`` the decoder found): that is read where it lies, never copied, and clipped by
+        the optimizer's ``scale``."""
+        max_norm = self.cfg.optim.max_grad_norm
+        scale = 1.0
+        if grad is None:
+            norm = clip_grad_norm(self.flat.grad, max_norm)
+            used = self.flat.grad
+        else:
+            grad = np.asarray(grad, dtype=np.float32)
+            if norm is None:
+                norm = math.sqrt(float(np.dot(grad, grad)))
+            used = self.tensor(grad)
+            if max_norm > 0 and norm > max_norm:  # clipped inside the step: no scaled copy
+                scale = max_norm / (norm + 1e-6)
         lr = self.learning_rate(progress)
         with torch.no_grad():  # the flat buffer is every parameter: one step moves them all
-            self.optimizer.step(self.flat.data, self.flat.grad, lr)
+            self.optimizer.step(self.flat.data, used, lr, scale)
         return norm, lr
 
     def state_dict(self) -> dict[str, Any]:

@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 
 import numpy as np
 import zmq
@@ -50,6 +53,7 @@ from learner.run import LearnerRun
 from learner.trust import Trust
 
 DRAIN_LIMIT = 256  # messages handled per poll before replies are flushed
+OFF_THREAD_BYTES = 1 << 20  # messages this large are decoded on the decoder's thread
 PERIODIC_S = 0.25
 EVAL_SEED_OFFSET = 1_000_000  # evaluation envs never share the training envs' seeds
 
@@ -86,6 +90,8 @@ class LearnerServer:
         self.held: dict[bytes, tuple[str, list[Episode]]] = {}
         self.confirm_held: set[bytes] = set()  # played their confirmation share, wait for it
         self.pacer = HelloPacer(roster.max_workers)
+        self.decoder = Decoder(max_bytes)
+        self.backlog: deque[tuple[list[zmq.Frame], Callable[[], Message]]] = deque()
 
         def closed(fd: int) -> None:  # a closed connection forgets its workers at once
             for identity in roster.disconnected(fd):
@@ -115,28 +121,36 @@ class LearnerServer:
         return self.stop.reason
 
     def pump(self) -> None:
-        """Handle what arrives within 50 ms (up to DRAIN_LIMIT messages), then reply."""
+        """Handle what arrives within 50 ms (up to DRAIN_LIMIT messages), then reply. The
+        next message is received and (if large) decoded on the decoder's thread while this
+        one is applied: the optimizer's thread does not wait on the check of a gradient."""
         self.monitor.watch()
-        if self.sock.poll(50, zmq.POLLIN):
+        if self.backlog or self.sock.poll(50, zmq.POLLIN):
             for _ in range(DRAIN_LIMIT):
-                try:
-                    frames = recv(self.sock)
-                except zmq.Again:
+                while len(self.backlog) < 2:  # one in hand, the next being decoded
+                    try:
+                        frames = recv(self.sock)
+                    except zmq.Again:
+                        break
+                    self.backlog.append((frames, self.decoder.submit(frames[1:])))
+                if not self.backlog:
                     break
-                self.handle(frames)
+                self.handle(*self.backlog.popleft())
                 if self.stop.reason is not None and not self.final:
-                    break
+                    break  # what was received stays in the backlog for whoever pumps next
             held = self.rule.flush(self.run.progress())  # what arrived together, if held
             if held.release:
                 self.apply(held)
             self.flush_replies()
 
-    def handle(self, frames: list[zmq.Frame]) -> None:
-        """Decode, validate and dispatch one message; never raises on bad input."""
+    def handle(self, frames: list[zmq.Frame],
+               decoded: Callable[[], Message] | None = None) -> None:
+        """Decode (``decoded``: its result, from the decoder), validate and dispatch one
+        message; never raises on bad input."""
         identity = frames[0].bytes
         self.peer = _peer(frames, self.curve)
         try:
-            msg = decode(frames[1:], max_bytes=self.max_bytes)
+            msg = decoded() if decoded else decode(frames[1:], max_bytes=self.max_bytes)
             self.reporter.count_bytes(received=msg.nbytes)
             self.dispatch(identity, msg)
         except ProtocolError as err:  # bad input: an error reply and a counter, nothing else
@@ -455,6 +469,9 @@ class LearnerServer:
         """Answer STOP to whatever arrives for ``seconds`` (a hello or payload in flight), or
         until the connection of every worker told to stop has closed."""
         reason = self.stop.reason or "stopped"
+        while self.backlog:  # received before the stop, never handled
+            self._send(self.backlog.popleft()[0][0].bytes, stop_message(self.run.run_id, reason))
+        self.decoder.close()
         deadline = time.monotonic() + seconds
         poller = zmq.Poller()
         poller.register(self.sock, zmq.POLLIN)
@@ -472,6 +489,30 @@ class LearnerServer:
             except zmq.Again:
                 continue
             self._send(frames[0].bytes, stop_message(self.run.run_id, reason))
+
+
+class Decoder:
+    """Decodes (and checks: the NaN scan, the norm) messages of OFF_THREAD_BYTES or more on a
+    thread of its own; smaller ones are decoded when handled, where a thread's hand-off would
+    cost more than it saves. numpy releases the interpreter lock for the scan, torch for the
+    optimizer step, so the two overlap."""
+
+    def __init__(self, max_bytes: int):
+        self.max_bytes = max_bytes
+        self.pool: ThreadPoolExecutor | None = None
+
+    def submit(self, frames: list[zmq.Frame]) -> Callable[[], Message]:
+        """The decoded message, when called (raises ProtocolError as ``decode`` does)."""
+        if sum(len(f) for f in frames) < OFF_THREAD_BYTES:
+            return partial(decode, frames, max_bytes=self.max_bytes)
+        if self.pool is None:
+            self.pool = ThreadPoolExecutor(1, thread_name_prefix="decode")
+        return self.pool.submit(decode, frames, max_bytes=self.max_bytes).result
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True)
+            self.pool = None
 
 
 def stop_message(run_id: str, reason: str | None, seq: int = 0) -> Message:

@@ -120,6 +120,7 @@ class Message:
     body: dict[str, Any] = field(default_factory=dict)
     tensors: dict[str, np.ndarray] = field(default_factory=dict)
     nbytes: int = 0
+    norms: dict[str, float] = field(default_factory=dict)  # decoded flat vectors' L2 norms
 
 
 def encode(msg: Message, wire_dtype: str = "float32") -> list[Any]:
@@ -151,8 +152,9 @@ def decode(frames: Sequence[Any], *, max_bytes: int = DEFAULT_MAX_BYTES,
 
     Checks: frame count, total size, msgpack header (with size limits), its fields and types,
     protocol version, kind, and for each tensor: dtype allowlist, shape, byte size equal to
-    dtype x shape, finite values. Shapes against the model and the run id are checked by the
-    receiver, which knows them (see ``require``).
+    dtype x shape, finite values (for a flat float32 gradient or parameter vector, by the
+    sum of squares that also gives ``Message.norms``). Shapes against the model and the run id
+    are checked by the receiver, which knows them (see ``require``).
     """
     if not frames:
         raise ProtocolError("frames", "empty message")
@@ -195,20 +197,21 @@ def decode(frames: Sequence[Any], *, max_bytes: int = DEFAULT_MAX_BYTES,
     if len(specs) != len(views) - 1:
         raise ProtocolError("frames", f"header names {len(specs)} tensors, got {len(views) - 1}")
     tensors = {}
+    norms: dict[str, float] = {}
     for spec, view in zip(specs, views[1:], strict=True):
-        name, arr = _tensor(spec, view)
+        name, arr = _tensor(spec, view, norms)
         if name in tensors:
             raise ProtocolError("header", f"tensor {name!r} twice")
         tensors[name] = arr
     return Message(kind=kind, run_id=run_id, worker_id=worker_id, seq=seq, version=pver,
-                   body=body, tensors=tensors, nbytes=total)
+                   body=body, tensors=tensors, nbytes=total, norms=norms)
 
 
 def _is_int(x: Any) -> TypeGuard[int]:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
-def _tensor(spec: Any, view: memoryview) -> tuple[str, np.ndarray]:
+def _tensor(spec: Any, view: memoryview, norms: dict[str, float]) -> tuple[str, np.ndarray]:
     if not (isinstance(spec, list) and len(spec) == 3):
         raise ProtocolError("header", "tensor spec must be [name, dtype, shape]")
     name, dtype, shape = spec
@@ -229,8 +232,18 @@ def _tensor(spec: Any, view: memoryview) -> tuple[str, np.ndarray]:
         arr = np.frombuffer(view, dtype=dtype).reshape(shape)
         if name in WIRE_CAST and dtype == "float16":
             arr = from_float16(arr)
-    if dtype in FLOAT_DTYPES and arr.size and not np.isfinite(arr).all():
-        raise ProtocolError("nonfinite", f"{name!r} holds NaN or Inf")
+    if dtype in FLOAT_DTYPES and arr.size:
+        if name in WIRE_CAST and arr.ndim == 1 and arr.dtype == np.float32:
+            # a flat gradient or parameter vector: one pass for the check and the norm the
+            # learner clips with (a sum of squares is finite only if every value is)
+            with np.errstate(over="ignore", invalid="ignore"):
+                sq = float(np.dot(arr, arr))
+            if not math.isfinite(sq):
+                raise ProtocolError("nonfinite", f"{name!r} holds NaN or Inf (or values whose "
+                                                 "squares overflow float32)")
+            norms[name] = math.sqrt(sq)
+        elif not np.isfinite(arr).all():
+            raise ProtocolError("nonfinite", f"{name!r} holds NaN or Inf")
     return name, arr
 
 

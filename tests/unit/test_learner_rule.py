@@ -80,6 +80,24 @@ def test_rmsprop_with_eps_outside_matches_torch_rmsprop():
     assert (x - x0).abs().sum() > 10 * (y - x0).abs().sum()
 
 
+@pytest.mark.parametrize("make", [lambda: SharedRMSProp(64, 0.99, 1e-5),
+                                  lambda: SharedRMSProp(64, 0.99, 1e-5, eps_inside=False),
+                                  lambda: Adam(64, 1e-5)])
+def test_a_step_with_a_scale_is_the_step_on_the_scaled_gradient(make):
+    """How the learner clips a received gradient without writing a scaled copy of it."""
+    rng = np.random.default_rng(4)
+    scaled, folded = make(), make()
+    x = torch.tensor(rng.normal(size=64), dtype=torch.float32)
+    y = x.clone()
+    for _ in range(4):
+        g = torch.tensor(rng.normal(size=64), dtype=torch.float32)
+        scaled.step(x, g * 0.3, 1e-3)
+        folded.step(y, g, 1e-3, scale=0.3)
+    torch.testing.assert_close(y, x, rtol=1e-5, atol=1e-7)
+    assert not torch.equal(y, torch.tensor(np.random.default_rng(4).normal(size=64),
+                                           dtype=torch.float32))
+
+
 def test_lr_anneals_linearly_to_zero():
     rule = make_rule(lr=0.5, lr_anneal=True, max_grad_norm=0)
     assert rule.learning_rate(0.0) == 0.5
@@ -155,6 +173,30 @@ def grad_message(grad: np.ndarray, version: int, steps: int) -> Message:
 
     return Message(GRADIENTS, version=version, body=Stats(steps=steps).to_body(),
                    tensors={"grad": grad})
+
+
+@pytest.mark.parametrize("max_norm", [0.0, 1.0])  # unclipped; clipped (the norm is about 8)
+def test_a_received_gradient_is_applied_where_it_lies_with_the_norm_the_decoder_found(
+        max_norm):
+    """The gradient as decoded (a read-only view of the frame) goes to the optimizer with
+    its decoded norm: the same step as copying it into the flat buffer and clipping there,
+    and the frame is not written."""
+    from a3c.wire.protocol import decode, encode
+
+    received, copied = (make_rule(max_grad_norm=max_norm, lr_anneal=False) for _ in range(2))
+    g = np.random.default_rng(3).normal(size=received.numel).astype(np.float32)
+    frames = [bytes(memoryview(f)) for f in encode(grad_message(g, 0, 10))]
+    msg = decode(frames)
+    received.check(msg)
+    out = received.submit(b"w", msg, 0.0, set())
+    assert out.updates == 1 and out.stats["grad_norm"] == pytest.approx(
+        float(np.linalg.norm(g)), rel=1e-5)
+    np.testing.assert_array_equal(msg.tensors["grad"], g)  # read, never written
+    copied.flat.set_grad(g)
+    clip_grad_norm(copied.flat.grad, max_norm)
+    copied.optimizer.step(copied.flat.data, copied.flat.grad, copied.learning_rate(0.0))
+    np.testing.assert_allclose(received.params(), copied.params(), rtol=1e-6, atol=1e-7)
+    assert not np.array_equal(received.params(), make_rule().params())  # it moved
 
 
 def test_gradients_that_arrive_together_are_one_step_of_their_weighted_mean():

@@ -69,6 +69,19 @@ def test_decode_is_zero_copy():
     assert not got.flags.owndata and not got.flags.writeable  # a view of the received frame
 
 
+def test_a_flat_vector_is_checked_by_its_sum_of_squares_which_gives_its_norm():
+    """A gradient or parameter vector is scanned once: its norm (the learner clips with it)
+    is finite only if every value is; values whose squares overflow float32 are refused."""
+    g = np.random.default_rng(0).normal(size=100_000).astype(np.float32)
+    got = decode(encode(Message(P.GRADIENTS, tensors={"grad": g})))
+    assert got.norms["grad"] == pytest.approx(float(np.linalg.norm(g.astype(np.float64))),
+                                              rel=1e-5)
+    assert decode(encode(Message(P.ROLLOUT, tensors={"obs": g}))).norms == {}  # only those
+    huge = np.full(8, 1e20, np.float32)  # finite, but not a gradient anyone should apply
+    assert reason(encode(Message(P.GRADIENTS, tensors={"grad": huge}))) == "nonfinite"
+    assert decode(encode(Message(P.ROLLOUT, tensors={"obs": huge}))).tensors["obs"][0] == 1e20
+
+
 def valid_header(**changes) -> dict:
     h = header_of(Message(P.GRADIENTS, run_id="r", worker_id="w", seq=1, version=0,
                           tensors={"grad": np.zeros(4, np.float32)}))

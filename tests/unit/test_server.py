@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from a3c.wire import protocol as P
 from a3c.wire.protocol import Message
@@ -289,3 +290,37 @@ def test_a_heartbeat_inside_a_slow_step_shows_the_worker_slow_until_its_payload(
     assert worker.recv().kind == P.PARAMS
     row = server.reporter.status()["workers"][0]
     assert row["state"] == "training" and row["slow_s"] is None
+
+
+def test_a_large_message_is_decoded_on_the_decoders_thread_and_a_small_one_when_handled():
+    """The socket loop's look-ahead: a gradient of a Pong-sized model is checked (its NaN scan
+    and norm) on another thread while the previous one is applied; bad input still raises
+    ProtocolError where it is handled."""
+    import threading
+
+    from learner import server as S
+
+    seen: list[str] = []
+    real = S.decode
+
+    def spy(frames, **kw):
+        seen.append(threading.current_thread().name)
+        return real(frames, **kw)
+
+    decoder = S.Decoder(256 << 20)
+    S.decode = spy
+    try:
+        big = np.ones(S.OFF_THREAD_BYTES // 4, np.float32)
+        got = decoder.submit(P.encode(Message(P.GRADIENTS, tensors={"grad": big})))()
+        assert got.norms["grad"] == float(np.sqrt(big.size))
+        small = decoder.submit(P.encode(Message(P.GRADIENTS, tensors={"grad": big[:10]})))
+        assert len(seen) == 1  # not decoded until handled
+        assert small().tensors["grad"].size == 10
+        bad = big.copy()
+        bad[7] = np.nan
+        with pytest.raises(P.ProtocolError, match="nonfinite"):
+            decoder.submit(P.encode(Message(P.GRADIENTS, tensors={"grad": bad})))()
+    finally:
+        S.decode = real
+        decoder.close()
+    assert seen[0].startswith("decode") and seen[1] == threading.main_thread().name
