@@ -9,7 +9,6 @@ v+1. Rules never touch sockets.
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
@@ -120,10 +119,8 @@ class Rule:
 
     def tensor(self, x: np.ndarray) -> torch.Tensor:
         """A payload's array as a tensor on the learner's device (on the CPU, over the
-        received buffer: read, never written)."""
-        with warnings.catch_warnings():  # a received frame is read-only, and only read
-            warnings.simplefilter("ignore", UserWarning)
-            t = torch.from_numpy(np.ascontiguousarray(x))
+        received buffer: read, never written; a3c.wire.protocol quiets torch's warning)."""
+        t = torch.from_numpy(np.ascontiguousarray(x))
         return t if self.device.type == "cpu" else t.to(self.device, non_blocking=True)
 
     def step(self, progress: float, grad: np.ndarray | None = None,

@@ -3,6 +3,8 @@
     python scripts/bench_scaling.py scaling [--max-workers N] [--seeds 1,2] [--env CartPole-v1]
     python scripts/bench_scaling.py scaling --env PongNoFrameskip-v4 --minutes 3
     python scripts/bench_scaling.py ceiling [--senders 3] [--seconds 20] [--dtypes float32,float16]
+    python scripts/bench_scaling.py ceiling --device cuda --json    (one JSON line a cell, no table)
+    python scripts/bench_scaling.py scaling --workers 1,4,8,15 --json
 
 ``scaling`` launches 1, 2, 4, ... N workers (N: the cores less one, or --max-workers) and
 prints env steps/s, updates/s, the seconds to the target (CartPole: 475; with --minutes, a
@@ -58,11 +60,12 @@ def worker_counts(most: int) -> list[int]:
 
 def scaling(args: argparse.Namespace) -> None:
     most = args.max_workers or max(1, (os.cpu_count() or 2) - 1)
+    counts = [int(w) for w in args.workers.split(",")] if args.workers else worker_counts(most)
     seeds = [int(s) for s in args.seeds.split(",")]
     pong = args.minutes > 0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for w in worker_counts(most):
+        for w in counts:
             cells = []
             for seed in seeds:
                 run_dir = Path(tmp) / f"w{w}-s{seed}"
@@ -70,6 +73,7 @@ def scaling(args: argparse.Namespace) -> None:
                         if pong else ["--target-return", "475", "--total-steps", "3000000"])
                 r = launch(run_dir, "--env", args.env, "--workers", str(w), "--seed", str(seed),
                            "--bind", "tcp://127.0.0.1:*", "--eval-episodes", "0", *stop,
+                           "--device", args.device,
                            timeout=args.minutes * 60 + 600 if pong else 900)
                 s = r.summary
                 cells.append({"sps": s["env_steps"] / s["wall_s"],
@@ -83,7 +87,9 @@ def scaling(args: argparse.Namespace) -> None:
                          "solve_s": statistics.median(solved) if solved else None,
                          "solved": f"{len(solved)}/{len(cells)}",
                          "ret": statistics.median(rets) if rets else None})
-            print(json.dumps(rows[-1]), flush=True)
+            print(json.dumps({"env": args.env, **rows[-1]}), flush=True)
+    if args.json:
+        return
     base = rows[0]["sps"]
     print(f"\n{args.env}, seeds {args.seeds}, medians; efficiency = steps/s(w) / (w x steps/s(1))")
     print(f"{'workers':>7} {'env steps/s':>12} {'updates/s':>10} {'to target':>10} "
@@ -166,7 +172,7 @@ def read_status(run_dir: Path) -> dict:
 
 
 def ceiling_once(grad_path: Path, numel: int, wire_dtype: str, senders: int, seconds: float,
-                 tmp: Path, apply_batch: str = "auto") -> dict:
+                 tmp: Path, apply_batch: str = "auto", device: str = "cpu") -> dict:
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     run_dir = tmp / f"ceiling-{wire_dtype}-{apply_batch}"
@@ -175,7 +181,7 @@ def ceiling_once(grad_path: Path, numel: int, wire_dtype: str, senders: int, sec
          "--bind", address, "--run-dir", str(run_dir), "--wire-dtype", wire_dtype,
          "--target-return", "none", "--total-steps", str(10 ** 12), "--eval-episodes", "0",
          "--checkpoint-every", "3600", "--time-limit", str(seconds + 60),
-         "--apply-batch", apply_batch],
+         "--apply-batch", apply_batch, "--device", device],
         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=ROOT)
     ctx = mp.get_context("spawn")
     counts = ctx.Array("l", senders)
@@ -212,7 +218,8 @@ def ceiling_once(grad_path: Path, numel: int, wire_dtype: str, senders: int, sec
     applied = grads / dt
     width = 4 if wire_dtype == "float32" else 2
     per_grad = numel * width * 2  # the gradient in, the parameters back
-    return {"wire_dtype": wire_dtype, "apply_batch": apply_batch, "senders": senders,
+    return {"learner_device": device, "wire_dtype": wire_dtype, "apply_batch": apply_batch,
+            "senders": senders,
             "grads_per_s": applied, "steps_per_s": steps / dt,
             "learner_cpu_ms_per_gradient": 1000 * (cpu1 - cpu0) / grads if grads else None,
             "mb_per_s": applied * per_grad / 1e6, "dropped": s1.get("dropped_stale", 0)}
@@ -237,16 +244,20 @@ def ceiling(args: argparse.Namespace) -> None:
         tmp = Path(tmp_name)
         grad_path = tmp / "pong-grad.npy"
         numel = pong_gradient(grad_path)
-        print(f"Pong CNN-LSTM: {numel:,} parameters, {numel * 4 / 1e6:.1f} MB at float32")
+        said = sys.stderr if args.json else sys.stdout  # --json: stdout holds JSON lines only
+        print(f"Pong CNN-LSTM: {numel:,} parameters, {numel * 4 / 1e6:.1f} MB at float32",
+              file=said)
         rate = worker_rate(args.worker_seconds, tmp) if args.worker_seconds else args.worker_rate
         src = "measured here" if args.worker_seconds else "given"
-        print(f"one real Pong worker: {rate:.1f} gradients/s ({src})", flush=True)
+        print(f"one real Pong worker: {rate:.1f} gradients/s ({src})", flush=True, file=said)
         rows = []
         for dtype in args.dtypes.split(","):
             for batch in args.apply_batch.split(","):
                 rows.append(ceiling_once(grad_path, numel, dtype, args.senders, args.seconds,
-                                         tmp, batch))
+                                         tmp, batch, args.device))
                 print(json.dumps(rows[-1]), flush=True)
+    if args.json:
+        return
     print(f"\n{args.senders} synthetic senders, {args.seconds:.0f} s each; target: 150 "
           "gradients/s on one learner")
     print(f"{'wire':>9} {'batch':>5} {'grads/s':>8} {'steps/s':>8} {'cpu ms/grad':>11} "
@@ -271,6 +282,8 @@ def main() -> None:
     sc.add_argument("--seeds", default="1")
     sc.add_argument("--minutes", type=float, default=0.0,
                     help="time-limited runs (for Pong) instead of runs to the target")
+    sc.add_argument("--workers", default="",
+                    help="worker counts, e.g. 1,4,8,15 (default: 1, 2, 4 ... --max-workers)")
     ce = sub.add_parser("ceiling", help="gradients/s one learner applies")
     ce.add_argument("--senders", type=int, default=3)
     ce.add_argument("--seconds", type=float, default=20.0)
@@ -280,6 +293,10 @@ def main() -> None:
     ce.add_argument("--worker-seconds", type=float, default=60.0)
     ce.add_argument("--worker-rate", type=float, default=3.0,
                     help="gradients/s of one Pong worker when --worker-seconds is 0")
+    for p in (sc, ce):
+        p.add_argument("--device", default="cpu", help="the learner's --device (cpu, cuda)")
+        p.add_argument("--json", action="store_true",
+                       help="only the JSON lines, one a configuration (no table)")
     args = ap.parse_args()
     scaling(args) if args.what == "scaling" else ceiling(args)
 

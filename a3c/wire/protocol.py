@@ -66,15 +66,20 @@ def to_wire(arr: np.ndarray, dtype: str) -> tuple[np.ndarray, str]:
     return arr, arr.dtype.name
 
 
+# A tensor over a received (read-only) frame is only ever read (a cast here, the learner's
+# optimizer step): torch's warning that it cannot mark such a tensor read-only is said of what
+# is meant. One filter for that message, installed once: warnings.catch_warnings() is not
+# thread-safe, and the learner decodes on a thread of its own.
+warnings.filterwarnings("ignore", message="The given NumPy array is not writable",
+                        category=UserWarning)
+
+
 def _read_only_tensor(raw: np.ndarray) -> Any:
-    """A tensor over a received (read-only) buffer, only ever read: torch warns that it cannot
-    mark such a tensor read-only, which is what it is used as here."""
+    """A tensor over a received (read-only) buffer, only ever read."""
 
     import torch  # start-up cost: torch, only for a float16 or bfloat16 wire
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        return torch.from_numpy(np.ascontiguousarray(raw))
+    return torch.from_numpy(np.ascontiguousarray(raw))
 
 
 def from_bfloat16(raw: np.ndarray) -> np.ndarray:

@@ -106,3 +106,23 @@ def test_bench_suite_judges_the_best_of_each_side_and_counts_failed_seeds_out():
     assert all(e.ours and e.sb3 for e in bench.SUITE)
     assert {e.env for e in bench.SUITE if e.memory} == {f"tests.memory_env:{t}"
                                                         for t in ("Recall", "TMaze", "Count")}
+
+
+def test_bench_scaling_ceiling_prints_one_json_line_a_cell_with_the_learners_cpu():
+    """The figures device_check.sh collects: gradients applied/s by a real learner of the
+    Pong CNN-LSTM and its CPU time per gradient, as JSON lines only."""
+    if importlib.util.find_spec("ale_py") is None:
+        pytest.skip("ale_py is not installed (pip install -e '.[all]')")
+    import json
+
+    out = subprocess.run([sys.executable, "scripts/bench_scaling.py", "ceiling", "--json",
+                          "--dtypes", "float32", "--apply-batch", "1,auto", "--senders", "2",
+                          "--seconds", "2", "--worker-seconds", "0"],
+                         capture_output=True, text=True, cwd=ROOT, timeout=300, check=True)
+    rows = [json.loads(line) for line in out.stdout.splitlines()]
+    assert [r["apply_batch"] for r in rows] == ["1", "auto"]
+    for r in rows:
+        assert r["learner_device"] == "cpu" and r["grads_per_s"] > 0 and r["dropped"] == 0
+        assert 0 < r["learner_cpu_ms_per_gradient"] < 1000
+        assert r["steps_per_s"] <= r["grads_per_s"] + 1e-9  # a step applies one or more
+    assert "Pong CNN-LSTM" in out.stderr
