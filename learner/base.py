@@ -139,8 +139,7 @@ class Rule:
             if norm is None:
                 norm = math.sqrt(float(np.dot(grad, grad)))
             used = self.tensor(grad)
-            if max_norm > 0 and norm > max_norm:  # clipped inside the step: no scaled copy
-                scale = max_norm / (norm + 1e-6)
+            scale = clip_scale(norm, max_norm)  # clipped inside the step: no scaled copy
         lr = self.learning_rate(progress)
         with torch.no_grad():  # the flat buffer is every parameter: one step moves them all
             self.optimizer.step(self.flat.data, used, lr, scale)
@@ -176,11 +175,17 @@ class RolloutRule(Rule):
         check_rollout(msg, self.schema)
 
 
+def clip_scale(norm: float, max_norm: float) -> float:
+    """The factor that brings a gradient of ``norm`` to at most ``max_norm`` (0: no clipping)."""
+    return max_norm / (norm + 1e-6) if 0 < max_norm < norm else 1.0
+
+
 def clip_grad_norm(grad: torch.Tensor, max_norm: float) -> float:
     """Scale ``grad`` in place to at most ``max_norm`` (0: no clipping); the norm before."""
     norm = float(torch.linalg.vector_norm(grad))
-    if max_norm > 0 and norm > max_norm:
-        grad.mul_(max_norm / (norm + 1e-6))
+    scale = clip_scale(norm, max_norm)
+    if scale != 1.0:
+        grad.mul_(scale)
     return norm
 
 

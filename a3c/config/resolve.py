@@ -158,10 +158,16 @@ def model_kind(values: Mapping[str, Any]) -> str | None:
         return "recurrent"
     try:
         kwargs = coerce(SETTINGS["env_kwargs"], values.get("env_kwargs") or {})
-        images = observes_images(str(values.get("env", TrainConfig.env)), kwargs)
+        spec = str(values.get("env", TrainConfig.env))
+        key = (spec, repr(sorted(kwargs.items())))
+        if key not in _IMAGES:  # launch resolves twice (its help, then the run): one build
+            _IMAGES[key] = observes_images(spec, kwargs)
     except Exception:  # noqa: BLE001 - any failure of a user's env: no kind, no guess
         return None
-    return "image" if images else "vector"
+    return "image" if _IMAGES[key] else "vector"
+
+
+_IMAGES: dict[tuple[str, str], bool] = {}  # (env, its kwargs) -> observes images
 
 
 def _defaults_named(given: Mapping[str, Any]) -> str:

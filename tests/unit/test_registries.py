@@ -141,3 +141,23 @@ def test_a_preset_key_that_names_no_family_and_no_env_is_found(monkeypatch):
     table = {**entries("a3c"), "CartPol-v1": {"lr": 0.1}, "minatr": {"lr": 0.1}}
     monkeypatch.setattr(presets, "entries", lambda algo: table)
     assert unknown_keys("a3c") == ["CartPol-v1", "minatr"]
+
+
+def test_the_kind_of_model_is_decided_on_one_build_of_the_env_per_process(monkeypatch):
+    """launch resolves its settings twice (its help's defaults, then the run's); an env that
+    is slow to make (Mario: seconds) is built once to see whether it observes images."""
+    from a3c.config import resolve as R
+
+    calls: list[str] = []
+
+    def counted(spec, kwargs):
+        calls.append(spec)
+        return spec == "pixels"
+
+    monkeypatch.setattr(R, "observes_images", counted)
+    monkeypatch.setattr(R, "_IMAGES", {})
+    assert R.model_kind({"env": "vec"}) == R.model_kind({"env": "vec"}) == "vector"
+    assert R.model_kind({"env": "pixels", "env_kwargs": {"a": 1}}) == "image"
+    assert R.model_kind({"env": "pixels", "env_kwargs": {"a": 2}}) == "image"
+    assert R.model_kind({"env": "vec", "lstm": True}) == "recurrent"
+    assert calls == ["vec", "pixels", "pixels"]  # once per env and kwargs
