@@ -173,3 +173,8 @@ def q_learning_update(table: np.ndarray, states: np.ndarray, actions: np.ndarray
     for s, a, r, s2, term in zip(states, actions, rewards, next_states, terminated, strict=True):
         target = r + (0.0 if term else gamma * table[s2].max())
         table[s, a] += alpha * (target - table[s, a])
+
+
+def clip_scale(norm: float, max_norm: float) -> float:
+    """The factor that brings a gradient of ``norm`` to at most ``max_norm`` (0: no clipping)."""
+    return max_norm / (norm + 1e-6) if 0 < max_norm < norm else 1.0

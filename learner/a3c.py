@@ -109,9 +109,10 @@ def combine(rule: Rule, grads: list[tuple[np.ndarray, int]]) -> None:
     buffer on its device (each added straight from its decoded array: no copy on the host)."""
     total = sum(w for _, w in grads)
     (first, w0), *rest = grads
-    torch.mul(rule.tensor(first), w0 / total, out=rule.flat.grad)
+    buffer = rule.grad_part
+    torch.mul(rule.tensor(first), w0 / total, out=buffer)
     for g, w in rest:
-        rule.flat.grad.add_(rule.tensor(g), alpha=w / total)
+        buffer.add_(rule.tensor(g), alpha=w / total)
 
 
 class A2CRule(A3CRule):

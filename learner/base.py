@@ -18,12 +18,13 @@ import torch
 
 from a3c.config.algorithms import algorithm
 from a3c.config.schema import TrainConfig
+from a3c.losses import clip_scale
 from a3c.nn.models import ActorCritic, Model
 from a3c.nn.params import FlatParams
 from a3c.wire.payloads import RolloutSchema, check_rollout
 from a3c.wire.protocol import Message
 from envs import EnvInfo
-from learner.optim import make_optimizer
+from learner.optim import make_optimizer, slice_state
 
 
 @dataclass
@@ -64,22 +65,47 @@ class Rule:
         self.env = env
         self.flat = FlatParams(model)
         self.device = self.flat.device  # the model's (the learner moves it before building us)
-        o = cfg.optim
-        self.optimizer = make_optimizer(o.optimizer, self.flat.numel, rms_alpha=o.rms_alpha,
-                                        rms_eps=o.rms_eps, adam_eps=o.adam_eps,
-                                        rms_eps_inside=o.rms_eps_inside, device=self.device)
+        self.part = (0, self.flat.numel)  # the slice of the flat vector this learner owns
+        self.optimizer = self._optimizer(self.flat.numel)
         self.version = 0
+        self.loaded: dict[str, Any] | None = None  # the checkpoint restored (--resume)
         # a worker's slot (the learner's roster sets it): synchronous rules combine their
         # members in slot order, so a seeded run sums in the same order every time
         self.slot_of: Callable[[bytes], int] = lambda worker: 0
 
+    def _optimizer(self, numel: int) -> Any:
+        o = self.cfg.optim
+        return make_optimizer(o.optimizer, numel, rms_alpha=o.rms_alpha, rms_eps=o.rms_eps,
+                              adam_eps=o.adam_eps, rms_eps_inside=o.rms_eps_inside,
+                              device=self.device)
+
+    def own(self, lo: int, hi: int) -> None:
+        """Own only the slice [lo, hi) of the flat vector (a learner shard's, --learner-shards):
+        gradients of that slice are checked and applied, its optimizer state kept."""
+        self.part = (lo, hi)
+        self.optimizer = self._optimizer(hi - lo)
+
     @property
     def numel(self) -> int:
-        return self.flat.numel
+        """The length of the gradients this rule takes (its slice's)."""
+        lo, hi = self.part
+        return hi - lo
+
+    @property
+    def grad_part(self) -> torch.Tensor:
+        """The flat gradient buffer's slice this rule steps with."""
+        lo, hi = self.part
+        return self.flat.grad[lo:hi]
 
     def params(self) -> np.ndarray:
-        """The parameters workers should act with now (a view: copy before keeping it)."""
+        """The whole parameter vector (a view: copy before keeping it); a shard's slices of
+        it are as its shards last said."""
         return self.flat.numpy()
+
+    def owned(self) -> np.ndarray:
+        """The parameters workers get from this learner: its slice (a view)."""
+        lo, hi = self.part
+        return self.flat.numpy()[lo:hi]
 
     def learning_rate(self, progress: float) -> float:
         """Linear annealing to 0 over the step budget (``progress`` in [0, 1])."""
@@ -131,9 +157,10 @@ class Rule:
         the optimizer's ``scale``."""
         max_norm = self.cfg.optim.max_grad_norm
         scale = 1.0
+        lo, hi = self.part
         if grad is None:
-            norm = clip_grad_norm(self.flat.grad, max_norm)
-            used = self.flat.grad
+            used = self.grad_part
+            norm = clip_grad_norm(used, max_norm)
         else:
             grad = np.asarray(grad, dtype=np.float32)
             if norm is None:
@@ -142,7 +169,7 @@ class Rule:
             scale = clip_scale(norm, max_norm)  # clipped inside the step: no scaled copy
         lr = self.learning_rate(progress)
         with torch.no_grad():  # the flat buffer is every parameter: one step moves them all
-            self.optimizer.step(self.flat.data, used, lr, scale)
+            self.optimizer.step(self.flat.data[lo:hi], used, lr, scale)
         return norm, lr
 
     def state_dict(self) -> dict[str, Any]:
@@ -151,7 +178,9 @@ class Rule:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])  # copies onto the model's device
-        self.optimizer.load_state_dict(state["optimizer"])
+        self.loaded = state
+        lo, hi = self.part
+        self.optimizer.load_state_dict(slice_state(state["optimizer"], lo, hi))
         self.version = int(state["version"])
 
 
@@ -173,11 +202,6 @@ class RolloutRule(Rule):
 
     def check(self, msg: Message) -> None:
         check_rollout(msg, self.schema)
-
-
-def clip_scale(norm: float, max_norm: float) -> float:
-    """The factor that brings a gradient of ``norm`` to at most ``max_norm`` (0: no clipping)."""
-    return max_norm / (norm + 1e-6) if 0 < max_norm < norm else 1.0
 
 
 def clip_grad_norm(grad: torch.Tensor, max_norm: float) -> float:

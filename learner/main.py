@@ -37,9 +37,11 @@ from learner.base import Rule
 from learner.evaluation import SHARE_SEED_STRIDE, Share
 from learner.run import LearnerRun, Restored, restore
 from learner.server import EVAL_SEED_OFFSET, LearnerServer, make_server
+from learner.shards import ShardSet, shardable
 from learner.stoprules import StopRules
 
 _T0 = time.monotonic()
+SHARD_GATHER_S = 10.0  # the final checkpoint waits this long for the shards' state
 
 
 def resolve_target(raw: object, threshold: float | None) -> float | None:
@@ -102,6 +104,10 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
     signature = model_signature(model, signature_extra(cfg, info.observation_space,
                                                        info.action_space))
     rule = rule_class(model.to(device), cfg, info)
+    shards = None
+    if opts.learner_shards > 1:  # this learner owns slice 0 (before a resume loads its state)
+        shardable(cfg.algo, cfg, opts.device)
+        shards = ShardSet(opts.learner_shards, rule, log)
     if device.type != "cpu":
         log(f"learner device: {device} ({torch.cuda.get_device_name(device)})")
     restored: Restored | None = None
@@ -129,7 +135,8 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
                             f"(or --resume {folder.path} to continue it)")
         lock = None  # taken once bound: a busy port leaves no folder behind
     try:
-        return _bind_and_serve(cfg, opts, folder, rule, signature, target, restored, lock)
+        return _bind_and_serve(cfg, opts, folder, rule, signature, target, restored, lock,
+                               shards)
     finally:
         if lock is not None:
             lock.release()
@@ -137,7 +144,7 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
 
 def _bind_and_serve(cfg: TrainConfig, opts: LearnerOptions, folder: RunDir, rule: Rule,
                     signature: str, target: float | None, restored: Restored | None,
-                    held: RunLock | None) -> int:
+                    held: RunLock | None, shards: ShardSet | None = None) -> int:
     keys = server_keys(opts.keys) if opts.keys else None
     max_bytes = int(opts.max_message_mb * (1 << 20))
     ctx = zmq.Context()
@@ -161,6 +168,7 @@ def _bind_and_serve(cfg: TrainConfig, opts: LearnerOptions, folder: RunDir, rule
         rule.expect_workers(opts.expect_workers)
         stop = StopRules(cfg.stop, target, restored.recent if restored else ())
         run = LearnerRun(folder, cfg, rule, signature, stop, restored, log=log, lock=lock)
+        run.shards = shards
         tracker = WandbTracker(opts.wandb, run_id=run.run_id, name=folder.path.name,
                                config=nested(cfg), folder=folder.path) if opts.wandb else None
         return _serve(run, sock, endpoint, max_bytes, opts.max_workers, tracker)
@@ -196,9 +204,14 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
     reporter.state = "stopping"
     reporter.write_metrics(time.monotonic())
     confirmed = server.confirmation if reason == "target" else None
+    whole = reason != "shard_lost" and server.gather_shards(SHARD_GATHER_S)
+    if not whole:
+        reason = server.stop.reason = "shard_lost"
+        log("the final checkpoint is not written: a learner shard's slice is missing")
     if confirmed is not None:  # the policy kept and judged is the one the evaluation confirmed
         run.rule.model.load_state_dict(confirmed.state)
-    ckpt = run.final_checkpoint() if reason != "checkpoint_failed" else None
+    ckpt = run.final_checkpoint() if reason not in ("checkpoint_failed", "shard_lost") \
+        else None
     c = run.counters
     newest = ckpt or run.last_good()
     log(f"stopped ({reason}) after {c.env_steps:,} env steps, {c.updates:,} updates, "
@@ -212,7 +225,8 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
             f"{confirmed.env_steps:,} env steps): {mean:.2f} +/- {std:.2f}")
     elif signals.skip_evaluation:
         log("the final evaluation was skipped (a signal while stopping); the summary has none")
-    elif reason not in ("interrupted", "checkpoint_failed", "env_error", "rejected"):
+    elif reason not in ("interrupted", "checkpoint_failed", "env_error", "rejected",
+                        "shard_lost"):
         try:
             signals.interruptible = True
             played = _final_evaluation(run, server)
@@ -229,7 +243,8 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
     summarized = run.write_summary({
         "solved": reason == "target", "stop_reason": reason, "algo": cfg.algo,
         "env": cfg.env, "run_id": run.run_id, "run_dir": str(folder.path),
-        "env_steps": c.env_steps, "updates": c.updates, "episodes": c.episodes,
+        "env_steps": c.env_steps, "updates": c.updates, "applied": c.applied,
+        "episodes": c.episodes,
         "wall_s": round(c.train_wall_s, 3), "process_wall_s": round(time.monotonic() - t0, 3),
         "target_return": run.stop.target, "return_window": run.stop.window(),
         "eval_return_mean": mean_std(returns)[0] if returns else None,
@@ -248,6 +263,7 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         "env_errors": c.env_errors, "env_faults": list(reporter.faults.values()),
         "error": run.fault,
         "resumed_from": str(run.restored.checkpoint) if run.restored is not None else None,
+        "learner_shards": run.shards.describe() if run.shards is not None else None,
     })
     reporter.state = "done"
     reporter.write_status()
@@ -266,6 +282,10 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         how = (f"--env-errors {cfg.run.env_errors}" if reason == "env_error"
                else f"--reject-patience {cfg.run.reject_patience:g}")
         log(f"error: {run.fault} ({how}); checkpoint {newest or 'none'}")
+        return 1
+    if reason == "shard_lost":
+        log(f"error: {run.fault or 'a learner shard was lost'}; newest complete checkpoint "
+            f"{newest or 'none'}: --resume {folder.path} continues the run")
         return 1
     return 0 if reason != "interrupted" else 130
 

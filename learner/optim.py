@@ -101,3 +101,16 @@ def make_optimizer(name: str, numel: int, *, rms_alpha: float, rms_eps: float,
     if name == "adam":
         return Adam(numel, adam_eps, device=device)
     return SharedRMSProp(numel, rms_alpha, rms_eps, rms_eps_inside, device=device)
+
+
+def slice_state(state: dict[str, Any], lo: int, hi: int) -> dict[str, Any]:
+    """An optimizer's state for the slice [lo, hi) of the flat vector (a learner shard's)."""
+    return {k: v[lo:hi].clone() if isinstance(v, torch.Tensor) else v for k, v in state.items()}
+
+
+def join_states(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """The whole vector's optimizer state from its shards' slices, in order (the step count is
+    the first's, the head's)."""
+    first = parts[0]
+    return {k: torch.cat([p[k].cpu() for p in parts]) if isinstance(v, torch.Tensor) else v
+            for k, v in first.items()}

@@ -31,6 +31,7 @@ from a3c.runs.checkpoint import (
 from a3c.runs.folder import RunDir, RunLock, atomic_write, trim_rows, write_json
 from learner.base import Rule
 from learner.evaluation import Evaluation
+from learner.shards import ShardSet
 from learner.stoprules import StopRules
 
 CHECKPOINT_FORMAT = 1
@@ -133,6 +134,7 @@ class LearnerRun:
         self.fault: str | None = None  # the env fault that stopped the run (env_error)
         self.last_error: str | None = None  # why the last checkpoint write failed
         self.last_logged: dict[str, float] = {}  # write-failure lines, per file kind
+        self.shards: ShardSet | None = None  # --learner-shards: the other slices' holders
 
     def begin(self) -> None:
         """Start the training clock (serving begins; setting up is not training)."""
@@ -159,6 +161,12 @@ class LearnerRun:
                    **self.rule.state_dict(), "counters": self.counters.state_dict(),
                    "recent_returns": list(self.stop.recent),
                    "rng": {"torch": torch.get_rng_state()}}
+        if self.shards is not None:  # the whole vector's state, every shard's slice in it
+            if not self.shards.complete():
+                self.log("checkpoint skipped: not every learner shard gave its state")
+                return None
+            payload["optimizer"] = self.shards.optimizer_state(payload["optimizer"])
+            payload["shards"] = self.shards.describe()
         try:
             path = save_checkpoint(self.folder.checkpoints, payload, self.counters.updates,
                                    self.cfg.run.keep_checkpoints)
@@ -201,9 +209,16 @@ class LearnerRun:
     def checkpoint_if_due(self, now: float) -> None:
         """Checkpoint every --checkpoint-every seconds and --checkpoint-every-updates."""
         every = self.cfg.run.checkpoint_every_updates
-        if (now - self.last_checkpoint >= self.cfg.run.checkpoint_every
-                or (every and self.counters.updates >= self.last_checkpoint_updates + every)):
-            self.checkpoint()
+        due = (now - self.last_checkpoint >= self.cfg.run.checkpoint_every
+               or (every and self.counters.updates >= self.last_checkpoint_updates + every))
+        if self.shards is None:
+            if due:
+                self.checkpoint()
+        elif self.shards.collecting:  # asked the shards for their state: written once all gave it
+            if self.shards.complete():
+                self.checkpoint()
+        elif due:
+            self.shards.request_collect()
 
     def save_best(self, ev: Evaluation) -> Path:
         """checkpoints/best.pt: the parameters of the best evaluation so far (a checkpoint

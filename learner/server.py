@@ -30,6 +30,7 @@ from a3c.wire.protocol import (
     HELLO,
     MAX_FAULT_CHARS,
     PARAMS,
+    SHARD,
     STATS,
     STOP,
     WELCOME,
@@ -92,11 +93,14 @@ class LearnerServer:
         self.pacer = HelloPacer(roster.max_workers)
         self.decoder = Decoder(max_bytes)
         self.backlog: deque[tuple[list[zmq.Frame], Callable[[], Message]]] = deque()
+        self.shards = run.shards  # --learner-shards: the other slices' holders (None: one)
 
         def closed(fd: int) -> None:  # a closed connection forgets its workers at once
             for identity in roster.disconnected(fd):
                 self.waiting.pop(identity, None)
                 self.pacer.forget(identity)
+            if self.shards is not None:
+                self.shards.disconnected(fd)
 
         def failed() -> int:  # a failed handshake (CURVE) is counted
             self.counters.rejected["handshake"] += 1
@@ -104,6 +108,7 @@ class LearnerServer:
 
         self.monitor = ConnectionMonitor(sock, closed, failed, log)
         self.peer: tuple[str | None, int | None] = (None, None)  # of the message in hand
+        self.peer_address: str | None = None
         self.curve = bool(sock.getsockopt(zmq.CURVE_SERVER))  # senders carry a ZAP User-Id
 
     def serve(self) -> str:
@@ -149,6 +154,7 @@ class LearnerServer:
         message; never raises on bad input."""
         identity = frames[0].bytes
         self.peer = _peer(frames, self.curve)
+        self.peer_address = _peer_address(frames)
         try:
             msg = decoded() if decoded else decode(frames[1:], max_bytes=self.max_bytes)
             self.reporter.count_bytes(received=msg.nbytes)
@@ -168,6 +174,15 @@ class LearnerServer:
     def dispatch(self, identity: bytes, msg: Message) -> None:
         if msg.kind == HELLO:
             self.on_hello(identity, msg)
+            return
+        if msg.kind == SHARD:
+            if self.shards is None:
+                raise ProtocolError("unexpected", "this learner has no shards "
+                                                  "(--learner-shards 1)")
+            if msg.body.get("op") != "join" and msg.run_id != self.run.run_id:
+                raise ProtocolError("run_id", f"run {msg.run_id!r} is not {self.run.run_id}")
+            self._send(identity, self.shards.on_message(identity, msg, self.peer,
+                                                        self.peer_address, self.run), copy=True)
             return
         entry = self.roster.known(identity, msg.run_id, self.run.run_id, self.peer)
         if msg.kind == self.algo.payload and self.final:
@@ -202,12 +217,19 @@ class LearnerServer:
         if self.stop.reason is not None:
             self._send(identity, stop_message(self.run.run_id, self.stop.reason, msg.seq))
             return
+        if self.shards is not None and not self.shards.ready():  # asked to wait: not refused
+            self._send(identity, error_message("busy", self.shards.waiting(),
+                                               run_id=self.run.run_id, seq=msg.seq))
+            return
         self.pacer.admit(identity)
         user_id, fd = self.peer
         entry = self.roster.admit(identity, host=host, pid=pid, user_id=user_id, fd=fd)
         entry.version = self.rule.version
         body = {"config": self.config_body, "signature": self.run.signature,
                 "slot": entry.slot}
+        if self.shards is not None:  # the worker sends each shard its slice of a gradient
+            body["shards"] = self.shards.endpoints()
+            body["part"] = list(self.rule.part)
         self._send(identity, Message(WELCOME, run_id=self.run.run_id, seq=msg.seq,
                                      version=self.rule.version, body=body,
                                      tensors={"params": self.rule.params()}), copy=True)
@@ -346,7 +368,7 @@ class LearnerServer:
             tensors = {}
             if entry is None or entry.version < version:
                 if snapshot is None:  # one copy, shared by every reply of this flush
-                    snapshot = np.frombuffer(self.rule.params().tobytes(), dtype=np.float32)
+                    snapshot = np.frombuffer(self.rule.owned().tobytes(), dtype=np.float32)
                 tensors = {"params": snapshot}
             if entry is not None:
                 entry.version = version
@@ -384,6 +406,7 @@ class LearnerServer:
                               f"{refused.last_rejection}")
             self.stop.request("rejected")
         self.evaluator.give_up(self.roster.live())
+        self.check_shards(now)
         cfg, c = self.run.cfg, self.counters
         live = sorted(self.roster.live(), key=self.roster.slot_of)
         ev = self.evaluator.finished()
@@ -398,6 +421,33 @@ class LearnerServer:
         self.run.checkpoint_if_due(now)
         if self.run.lock is not None:
             self.run.lock.refresh()
+
+    def check_shards(self, now: float) -> None:
+        """A learner shard that went silent or whose connection closed stops the run."""
+        if self.shards is None:
+            return
+        lost = self.shards.lost(now, self.run.cfg.run.heartbeat_timeout)
+        if lost is not None and self.stop.reason is None:
+            self.run.fault = (f"learner shard {lost.index} ({lost.host or '?'}, pid {lost.pid}, "
+                              f"{lost.endpoint}) was lost: {lost.lost}")
+            self.log(f"error: {self.run.fault}; the run stops (the newest complete checkpoint "
+                     "stays; --resume continues it)")
+            self.stop.request("shard_lost")
+
+    def gather_shards(self, seconds: float) -> bool:
+        """Ask every shard for its state and serve until all gave it (the final checkpoint);
+        False if one did not within ``seconds``."""
+        if self.shards is None:
+            return True
+        self.shards.collecting = False
+        self.shards.request_collect()
+        deadline = time.monotonic() + seconds
+        while not self.shards.complete() and time.monotonic() < deadline:
+            self.pump()
+            self.check_shards(time.monotonic())
+            if self.shards.lost(time.monotonic(), self.run.cfg.run.heartbeat_timeout):
+                return False
+        return self.shards.complete()
 
     def confirm(self, live: list[bytes]) -> None:
         """The training window reached the target: evaluate the current parameters as the
@@ -464,6 +514,8 @@ class LearnerServer:
                 self._send(identity, stop_message(self.run.run_id, self.stop.reason))
             if entry.fd is not None:
                 self.monitor.closing.add(entry.fd)
+        if self.shards is not None:
+            self.shards.stop_all(self._send, self.run.run_id, self.stop.reason)
 
     def drain_with_stop(self, seconds: float) -> None:
         """Answer STOP to whatever arrives for ``seconds`` (a hello or payload in flight), or
@@ -535,6 +587,15 @@ def _peer(frames: list[zmq.Frame], curve: bool) -> tuple[str | None, int | None]
     except (zmq.ZMQError, TypeError, ValueError):
         fd = None
     return user_id, fd
+
+
+def _peer_address(frames: list[zmq.Frame]) -> str | None:
+    """The IP address the sender connected from (ZeroMQ's Peer-Address metadata)."""
+    try:
+        value = frames[-1].get("Peer-Address")
+    except (zmq.ZMQError, AttributeError):
+        return None
+    return value if isinstance(value, str) and value else None
 
 
 def make_server(run: LearnerRun, sock: zmq.Socket, endpoint: str, *, max_bytes: int,

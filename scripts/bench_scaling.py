@@ -5,6 +5,7 @@
     python scripts/bench_scaling.py ceiling [--senders 3] [--seconds 20] [--dtypes float32,float16]
     python scripts/bench_scaling.py ceiling --device cuda --json    (one JSON line a cell, no table)
     python scripts/bench_scaling.py scaling --workers 1,4,8,15 --json
+    python scripts/bench_scaling.py ceiling --shards 1,2 --dtypes float32 --json
 
 ``scaling`` launches 1, 2, 4, ... N workers (N: the cores less one, or --max-workers) and
 prints env steps/s, updates/s, the seconds to the target (CartPole: 475; with --minutes, a
@@ -136,6 +137,7 @@ def sender(address: str, index: int, grad_path: str, wire_dtype: str, until: flo
     from a3c.nn.models import configure_torch
     from a3c.wire.protocol import GRADIENTS, HELLO, PARAMS, STOP, WELCOME, Message, Stats
     from workers.client import LearnerClient
+    from workers.shards import ShardLinks
 
     configure_torch()
     grad = np.load(grad_path)
@@ -147,13 +149,20 @@ def sender(address: str, index: int, grad_path: str, wire_dtype: str, until: flo
                                                     "index": index, "signature": ""}))
         if time.monotonic() > until:
             return
+        if reply is not None and reply.kind != WELCOME:
+            time.sleep(0.2)  # the shards are joining
     client.run_id = reply.run_id
     client.wire_dtype = wire_dtype
     version = reply.version
+    link = client
+    if "shards" in reply.body:  # a sharded learner: each gradient goes out by slice
+        link = ShardLinks(client, reply, np.array(reply.tensors["params"]), 40.0)
+        if not link.join(reply.run_id, ""):
+            return
     body = Stats(steps=80, episodes=[], sps=0.0, wait_s=0.0, losses={}).to_body()
     while time.monotonic() < until:
-        reply = client.request(Message(GRADIENTS, version=version, body=body,
-                                       tensors={"grad": grad}))
+        reply = link.wait(link.send(Message(GRADIENTS, version=version, body=body,
+                                            tensors={"grad": grad})))
         if reply is None:
             continue
         if reply.kind == STOP:
@@ -172,17 +181,23 @@ def read_status(run_dir: Path) -> dict:
 
 
 def ceiling_once(grad_path: Path, numel: int, wire_dtype: str, senders: int, seconds: float,
-                 tmp: Path, apply_batch: str = "auto", device: str = "cpu") -> dict:
+                 tmp: Path, apply_batch: str = "auto", device: str = "cpu",
+                 shards: int = 1) -> dict:
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
-    run_dir = tmp / f"ceiling-{wire_dtype}-{apply_batch}"
+    run_dir = tmp / f"ceiling-{wire_dtype}-{apply_batch}-{shards}"
     learner = subprocess.Popen(
         [sys.executable, "-m", "a3c.app.cli", "learner", "--env", PONG, "--algo", "a3c",
          "--bind", address, "--run-dir", str(run_dir), "--wire-dtype", wire_dtype,
          "--target-return", "none", "--total-steps", str(10 ** 12), "--eval-episodes", "0",
          "--checkpoint-every", "3600", "--time-limit", str(seconds + 60),
-         "--apply-batch", apply_batch, "--device", device],
+         "--apply-batch", apply_batch, "--device", device, "--learner-shards", str(shards)],
         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=ROOT)
+    helpers = [subprocess.Popen([sys.executable, "-m", "a3c.app.cli", "shard", "--connect",
+                                 address, "--index", str(i)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=ROOT)
+               for i in range(1, shards)]
+    learners = [learner, *helpers]
     ctx = mp.get_context("spawn")
     counts = ctx.Array("l", senders)
     warm = 5.0
@@ -198,15 +213,18 @@ def ceiling_once(grad_path: Path, numel: int, wire_dtype: str, senders: int, sec
                 raise RuntimeError("the learner took no gradients")
             time.sleep(0.2)
         time.sleep(warm)
-        s0, t0, cpu0 = read_status(run_dir), time.monotonic(), process_cpu_s(learner.pid)
+        s0, t0 = read_status(run_dir), time.monotonic()
+        cpu0 = [process_cpu_s(p.pid) for p in learners]
         time.sleep(seconds)
-        s1, t1, cpu1 = read_status(run_dir), time.monotonic(), process_cpu_s(learner.pid)
+        s1, t1 = read_status(run_dir), time.monotonic()
+        cpu1 = [process_cpu_s(p.pid) for p in learners]
     finally:
         learner.send_signal(signal.SIGTERM)
-        try:
-            learner.wait(60)
-        except subprocess.TimeoutExpired:
-            learner.kill()
+        for p in learners:
+            try:
+                p.wait(60)
+            except subprocess.TimeoutExpired:
+                p.kill()
         for p in procs:
             p.join(30)
             if p.is_alive():
@@ -218,10 +236,13 @@ def ceiling_once(grad_path: Path, numel: int, wire_dtype: str, senders: int, sec
     applied = grads / dt
     width = 4 if wire_dtype == "float32" else 2
     per_grad = numel * width * 2  # the gradient in, the parameters back
+    used = [b - a for a, b in zip(cpu0, cpu1, strict=True)]
     return {"learner_device": device, "wire_dtype": wire_dtype, "apply_batch": apply_batch,
-            "senders": senders,
-            "grads_per_s": applied, "steps_per_s": steps / dt,
-            "learner_cpu_ms_per_gradient": 1000 * (cpu1 - cpu0) / grads if grads else None,
+            "senders": senders, "shards": shards,
+            "grads_per_s": applied, "gradients_per_s": applied, "steps_per_s": steps / dt,
+            "learner_cpu_ms_per_gradient": 1000 * max(used) / grads if grads else None,
+            "cpu_ms_per_gradient_by_shard": [round(1000 * u / grads, 3) if grads else None
+                                             for u in used],
             "mb_per_s": applied * per_grad / 1e6, "dropped": s1.get("dropped_stale", 0)}
 
 
@@ -251,26 +272,36 @@ def ceiling(args: argparse.Namespace) -> None:
         src = "measured here" if args.worker_seconds else "given"
         print(f"one real Pong worker: {rate:.1f} gradients/s ({src})", flush=True, file=said)
         rows = []
-        for dtype in args.dtypes.split(","):
-            for batch in args.apply_batch.split(","):
-                rows.append(ceiling_once(grad_path, numel, dtype, args.senders, args.seconds,
-                                         tmp, batch, args.device))
-                print(json.dumps(rows[-1]), flush=True)
+        for shards in (int(k) for k in args.shards.split(",")):
+            for dtype in args.dtypes.split(","):
+                for batch in args.apply_batch.split(","):
+                    rows.append(ceiling_once(grad_path, numel, dtype, args.senders,
+                                             args.seconds, tmp, batch, args.device, shards))
+                    print(json.dumps(rows[-1]), flush=True)
     if args.json:
         return
     print(f"\n{args.senders} synthetic senders, {args.seconds:.0f} s each; target: 150 "
           "gradients/s on one learner")
-    print(f"{'wire':>9} {'batch':>5} {'grads/s':>8} {'steps/s':>8} {'cpu ms/grad':>11} "
-          f"{'MB/s':>7} {'Pong workers served':>20} {'vs batch 1':>10}")
-    base = {r["wire_dtype"]: r["grads_per_s"] for r in rows if r["apply_batch"] == "1"}
+    print(f"{'shards':>6} {'wire':>9} {'batch':>5} {'grads/s':>8} {'steps/s':>8} "
+          f"{'cpu ms/grad':>11} {'MB/s':>7} {'Pong workers served':>20} {'vs batch 1':>10} "
+          f"{'cpu vs 1 shard':>14}")
+    base = {(r["shards"], r["wire_dtype"]): r["grads_per_s"] for r in rows
+            if r["apply_batch"] == "1"}
+    one = {(r["wire_dtype"], r["apply_batch"]): r["learner_cpu_ms_per_gradient"]
+           for r in rows if r["shards"] == 1}
     for r in rows:
         served = r["grads_per_s"] / rate if rate else float("nan")
-        ratio = r["grads_per_s"] / base[r["wire_dtype"]] if base.get(r["wire_dtype"]) else None
+        b = base.get((r["shards"], r["wire_dtype"]))
+        ratio = r["grads_per_s"] / b if b else None
         cpu = r["learner_cpu_ms_per_gradient"]
-        print(f"{r['wire_dtype']:>9} {r['apply_batch']:>5} {r['grads_per_s']:>8.1f} "
-              f"{r['steps_per_s']:>8.1f} {cpu if cpu is None else round(cpu, 2)!s:>11} "
+        c1 = one.get((r["wire_dtype"], r["apply_batch"]))
+        vs = cpu / c1 if cpu and c1 else None
+        print(f"{r['shards']:>6} {r['wire_dtype']:>9} {r['apply_batch']:>5} "
+              f"{r['grads_per_s']:>8.1f} {r['steps_per_s']:>8.1f} "
+              f"{cpu if cpu is None else round(cpu, 2)!s:>11} "
               f"{r['mb_per_s']:>7.0f} {served:>20.0f} "
-              f"{'' if ratio is None else f'{ratio:.2f}x':>10}")
+              f"{'' if ratio is None else f'{ratio:.2f}x':>10} "
+              f"{'' if vs is None else f'{vs:.2f}x':>14}")
 
 
 def main() -> None:
@@ -290,6 +321,8 @@ def main() -> None:
     ce.add_argument("--dtypes", default="float32,float16,bfloat16")
     ce.add_argument("--apply-batch", default="1,auto",
                     help="the learner's --apply-batch values to compare (default: 1,auto)")
+    ce.add_argument("--shards", default="1",
+                    help="learner shards to compare, e.g. 1,2 (--learner-shards)")
     ce.add_argument("--worker-seconds", type=float, default=60.0)
     ce.add_argument("--worker-rate", type=float, default=3.0,
                     help="gradients/s of one Pong worker when --worker-seconds is 0")

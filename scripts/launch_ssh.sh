@@ -3,7 +3,7 @@
 # CURVE keys made here and copied out, logs gathered per host, one command to stop it all.
 #
 #   scripts/launch_ssh.sh start --hosts a,b,c [--workers K] [--port 5555] [--dir ~/a3c-run] \
-#       [--python python3] [--connect-host NAME] [-- LEARNER FLAGS...]
+#       [--python python3] [--connect-host NAME] [--shards S] [-- LEARNER FLAGS...]
 #   scripts/launch_ssh.sh start --hostfile hosts.txt ...     # one host per line, # comments
 #   scripts/launch_ssh.sh status --hosts a,b,c [--dir ...]
 #   scripts/launch_ssh.sh logs --hosts a,b,c [--dir ...] [--into logs/]   # gather logs
@@ -14,7 +14,11 @@
 # keys are admitted. Learner flags after `--` (e.g. --env, --algo, --target-return) go to
 # `a3c learner`; workers need nothing but the address and their key (--connect-host: the
 # learner's name on the network the workers use, when it is not its ssh name). Each host keeps
-# DIR/keys, DIR/logs/<host>-<role>.log and DIR/<role>.pid. SSH and SCP may be overridden
+# DIR/keys, DIR/logs/<host>-<role>.log and DIR/<role>.pid. --shards S (a3c and pg): the
+# learner is S processes (--learner-shards S), the head and S-1 shards, all on the learner's
+# host, one a core, shard i bound to PORT+i and reached at --connect-host (each with the
+# learner's keys for the workers and a pair of its own to join the head; the head tells the
+# workers where they are). SSH and SCP may be overridden
 # with the A3C_SSH and A3C_SCP environment variables (the tests run hosts as local shells).
 set -euo pipefail
 
@@ -27,6 +31,7 @@ DIR='a3c-run'
 PY=python3
 INTO=logs
 CONNECT=""
+SHARDS=1
 EXTRA=()
 
 die() { echo "launch_ssh: $*" >&2; exit 1; }
@@ -42,6 +47,7 @@ while [ $# -gt 0 ]; do
     --python) PY=$2; shift 2 ;;
     --into) INTO=$2; shift 2 ;;
     --connect-host) CONNECT=$2; shift 2 ;;
+    --shards) SHARDS=$2; shift 2 ;;
     --) shift; EXTRA=("$@"); break ;;
     *) die "unknown option $1" ;;
   esac
@@ -57,14 +63,26 @@ q() { printf '%q ' "$@"; }
 
 start() {
   local keys; keys=$(mktemp -d)
-  "$PY" -m a3c.app.cli keys generate "$keys" --workers $(( ${#WORKER_HOSTS[@]} * WORKERS )) >/dev/null
-  on "$LEARNER" "mkdir -p $DIR/keys/allowed $DIR/logs"
+  local nworkers=$(( ${#WORKER_HOSTS[@]} * WORKERS ))
+  # the shards' pairs follow the workers': worker-<nworkers> .. worker-<nworkers + SHARDS - 2>
+  "$PY" -m a3c.app.cli keys generate "$keys" --workers $(( nworkers + SHARDS - 1 )) >/dev/null
+  on "$LEARNER" "mkdir -p $DIR/keys/allowed $DIR/keys/workers $DIR/logs"
   $SCP "$keys/learner.key" "$keys/learner.key_secret" "$LEARNER:$DIR/keys/"
   $SCP "$keys"/allowed/* "$LEARNER:$DIR/keys/allowed/"
+  local shard_flags=()
+  [ "$SHARDS" -le 1 ] || shard_flags=(--learner-shards "$SHARDS")
   on "$LEARNER" "cd $DIR && nohup $PY -m a3c.app.cli learner --bind tcp://0.0.0.0:$PORT \
-      --keys keys --run-dir run $(q "${EXTRA[@]}") > logs/$LEARNER-learner.log 2>&1 & \
-      echo \$! > learner.pid"
+      --keys keys --run-dir run $(q "${shard_flags[@]}" "${EXTRA[@]}") \
+      > logs/$LEARNER-learner.log 2>&1 & echo \$! > learner.pid"
   echo "learner on $LEARNER:$PORT"
+  for i in $(seq 1 $(( SHARDS - 1 ))); do
+    local pair="worker-$(( nworkers + i - 1 ))"
+    $SCP "$keys/workers/$pair.key" "$keys/workers/$pair.key_secret" "$LEARNER:$DIR/keys/workers/"
+    on "$LEARNER" "cd $DIR && nohup $PY -m a3c.app.cli shard --connect tcp://127.0.0.1:$PORT \
+        --index $i --bind tcp://0.0.0.0:$(( PORT + i )) --advertise $CONNECT --keys keys \
+        --key-name $pair > logs/$LEARNER-shard-$i.log 2>&1 & echo \$! >> shard.pid"
+    echo "learner shard $i on $LEARNER:$(( PORT + i ))"
+  done
   local slot=0
   for h in "${WORKER_HOSTS[@]}"; do
     on "$h" "mkdir -p $DIR/keys/workers $DIR/logs"
@@ -106,6 +124,9 @@ stop() {
   on "$LEARNER" "cd $DIR && [ -f learner.pid ] && kill -TERM \$(cat learner.pid) 2>/dev/null; \
     for i in \$(seq 50); do kill -0 \$(cat learner.pid) 2>/dev/null || break; sleep 0.2; done; \
     rm -f learner.pid" || true
+  # the head tells its shards to stop; any left (a head that was killed) are stopped here
+  on "$LEARNER" "cd $DIR && [ -f shard.pid ] && kill -TERM \$(cat shard.pid) 2>/dev/null; \
+    rm -f shard.pid" || true
   for h in "${WORKER_HOSTS[@]}"; do
     on "$h" "cd $DIR && [ -f worker.pid ] && kill -TERM \$(cat worker.pid) 2>/dev/null; \
       rm -f worker.pid" || true

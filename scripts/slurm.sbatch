@@ -8,6 +8,9 @@
 # Arguments go to `a3c learner`. WORKERS_PER_NODE (default: the node's CPUs - 1) and PORT
 # (default 5555) come from the environment. The learner binds every interface with CURVE keys
 # made for the job in $RUN_DIR/keys (RUN_DIR defaults to runs/slurm-$SLURM_JOB_ID).
+# SHARDS=S (a3c and pg; default 1) makes the learner S processes (--learner-shards S): the head
+# and S-1 shards on the learner's node, one a core, shard i bound to PORT+i (give that node the
+# cores: --cpus-per-task or --exclusive).
 #
 # - scancel sends SIGTERM: the learner writes a final checkpoint and stops the workers.
 # - The job is requeueable and the learner runs with `--resume auto`: a job requeued (by
@@ -36,16 +39,35 @@ N_WORKER_NODES=$(( ${#NODES[@]} - 1 ))
 [ "$N_WORKER_NODES" -ge 1 ] || { echo "slurm.sbatch: needs at least 2 nodes" >&2; exit 1; }
 CPUS=${SLURM_CPUS_ON_NODE:-2}
 WORKERS_PER_NODE=${WORKERS_PER_NODE:-$(( CPUS > 1 ? CPUS - 1 : 1 ))}
+SHARDS=${SHARDS:-1}
+N_WORKERS=$(( N_WORKER_NODES * WORKERS_PER_NODE ))
 
 mkdir -p "$RUN_DIR"
+# the shards' key pairs (to join the head) follow the workers': worker-<N_WORKERS> ...
 "$PY" -m a3c.app.cli keys generate "$RUN_DIR/keys" \
-    --workers $(( N_WORKER_NODES * WORKERS_PER_NODE )) >/dev/null
+    --workers $(( N_WORKERS + SHARDS - 1 )) >/dev/null
 echo "learner on $LEARNER:$PORT, $N_WORKER_NODES worker nodes x $WORKERS_PER_NODE workers"
 
+SHARD_FLAGS=()
+[ "$SHARDS" -le 1 ] || SHARD_FLAGS=(--learner-shards "$SHARDS")
 srun --nodes=1 --ntasks=1 --nodelist="$LEARNER" \
     "$PY" -m a3c.app.cli learner --bind "tcp://0.0.0.0:$PORT" --keys "$RUN_DIR/keys" \
-    --run-dir "$RUN_DIR/run" --resume auto "$@" >> "$RUN_DIR/learner.log" 2>&1 &
+    --run-dir "$RUN_DIR/run" --resume auto "${SHARD_FLAGS[@]}" "$@" \
+    >> "$RUN_DIR/learner.log" 2>&1 &
 LEARNER_PID=$!
+SHARD_PIDS=()
+if [ "$SHARDS" -gt 1 ]; then
+  echo "learner shards 1 .. $(( SHARDS - 1 )) on $LEARNER:$(( PORT + 1 )) .."
+  srun --nodes=1 --ntasks=1 --nodelist="$LEARNER" --overlap bash -c '
+      for i in $(seq 1 $(( '"$SHARDS"' - 1 ))); do
+        '"$PY"' -m a3c.app.cli shard --connect "tcp://127.0.0.1:'"$PORT"'" --index "$i" \
+            --bind "tcp://0.0.0.0:$(( '"$PORT"' + i ))" --advertise "'"$LEARNER"'" \
+            --keys "'"$RUN_DIR"'/keys" --key-name "worker-$(( '"$N_WORKERS"' + i - 1 ))" \
+            >> "'"$RUN_DIR"'/shard-$i.log" 2>&1 &
+      done
+      wait' &
+  SHARD_PIDS+=($!)
+fi
 
 # each worker node runs WORKERS_PER_NODE workers, with key pairs by its place in the node list;
 # one step per node, so losing a node ends that node's step only
@@ -66,7 +88,7 @@ done
 stop_all() {
   kill -TERM "$LEARNER_PID" 2>/dev/null || true
   wait "$LEARNER_PID" || true
-  kill -TERM "${WORKER_PIDS[@]}" 2>/dev/null || true
+  kill -TERM "${WORKER_PIDS[@]}" "${SHARD_PIDS[@]}" 2>/dev/null || true
 }
 requeue_self() {
   echo "time limit near: requeueing job $SLURM_JOB_ID (the run resumes from $RUN_DIR/run)"
@@ -81,7 +103,7 @@ while true; do
   wait "$LEARNER_PID" && status=0 || status=$?
   kill -0 "$LEARNER_PID" 2>/dev/null || break
 done
-kill -TERM "${WORKER_PIDS[@]}" 2>/dev/null || true
+kill -TERM "${WORKER_PIDS[@]}" "${SHARD_PIDS[@]}" 2>/dev/null || true
 wait || true
 echo "learner exited with $status; run folder $RUN_DIR/run (restart ${SLURM_RESTART_COUNT:-0})"
 exit "$status"

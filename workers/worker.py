@@ -15,7 +15,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 from types import FrameType
 
 import torch
@@ -28,7 +27,7 @@ from a3c.errors import UserError
 from a3c.nn.models import build_model, configure_torch, signature_extra
 from a3c.nn.normalize import NormDelta
 from a3c.nn.params import FlatParams, model_signature
-from a3c.runs.folder import is_process, read_json
+from a3c.runs.folder import await_learner
 from a3c.wire.keys import client_keys
 from a3c.wire.protocol import (
     ERROR,
@@ -46,12 +45,12 @@ from a3c.wire.protocol import (
     parse_eval_request,
     require,
 )
-from a3c.wire.transport import connect_address
 from envs import EnvFault, make_vec_env
 from envs.wrappers import fault_line
 from workers.agents import Agent
 from workers.client import LearnerClient
 from workers.evaluate import EvalPlayer
+from workers.shards import ShardLinks
 
 SEED_STRIDE = 1009
 MAX_BYTES = 1 << 30  # what a worker accepts from its learner (parameters can be large)
@@ -130,6 +129,7 @@ class Session:
         self.pipelined = self.algo.pipelined(cfg)
         self.evaluator = EvalPlayer(cfg, obs_space, act_space)
         self.version = 0
+        self.links: ShardLinks | None = None  # a sharded learner's other shards
         self.load(welcome)
 
     def same_run(self, welcome: Message) -> bool:
@@ -138,8 +138,11 @@ class Session:
 
     def load(self, msg: Message) -> None:
         """Take the parameters (and their version) from a welcome or params message; a params
-        message without them acknowledges that ours are current."""
-        if msg.tensors or msg.kind != PARAMS:
+        message without them acknowledges that ours are current. A sharded learner's head
+        sends its slice only (workers.shards)."""
+        if self.links is not None and msg.kind == PARAMS and msg.tensors:
+            self.links.load_head(msg)
+        elif msg.tensors or msg.kind != PARAMS:
             require(msg, {"params": (self.flat.numel,)}, {"params": "float32"})
             self.flat.load(msg.tensors["params"])
         self.version = msg.version
@@ -147,29 +150,22 @@ class Session:
         if isinstance(steps, int):
             self.agent.on_env_steps(steps)
 
+    def link(self, client: LearnerClient, welcome: Message) -> bool:
+        """Connect to the learner's shards the welcome names (if any); False if one did not
+        welcome us."""
+        if self.links is not None:
+            self.links.close()
+            self.links = None
+        if "shards" not in welcome.body:
+            return True
+        self.links = ShardLinks(client, welcome, self.flat.data.numpy(),
+                                self.cfg.optim.max_grad_norm)
+        return self.links.join(welcome.run_id, self.signature)
+
     def close(self) -> None:
+        if self.links is not None:
+            self.links.close()
         self.venv.close()
-
-
-def await_learner(folder: str, patience: float, log: Callable[[str], None]) -> tuple[str, str]:
-    """The address and run id of the learner serving ``folder`` on this host, once it listens
-    (its status.json names a live process here); a UserError after ``patience`` seconds
-    (0: wait as long as it takes)."""
-    path = Path(folder) / "status.json"
-    start = time.monotonic()
-    said = False
-    while True:
-        status = read_json(path)
-        if isinstance(status, dict) and status.get("host") == socket.gethostname() \
-                and is_process(status.get("pid"), status.get("pid_start")) \
-                and isinstance(status.get("endpoint"), str) and status.get("run_id"):
-            return connect_address(status["endpoint"]), str(status["run_id"])
-        if not said:
-            log(f"waiting for the learner of {folder} to listen")
-            said = True
-        if patience and time.monotonic() - start > patience:
-            raise UserError(f"no learner listened for {folder} within {patience:.0f}s")
-        time.sleep(0.05)
 
 
 class Worker:
@@ -210,6 +206,9 @@ class Worker:
                              f"({self.session.cfg.algo} on {self.session.cfg.env}, "
                              f"{self.session.cfg.envs_per_worker} envs)")
                 self.client.wire_dtype = self.session.cfg.run.wire_dtype
+                if not self.session.link(self.client, welcome):
+                    time.sleep(min(self.opts.max_backoff, 1.0))
+                    continue
                 if self.train() == "stop":
                     return 0
         except Shutdown:
@@ -287,6 +286,7 @@ class Worker:
 
     def _train(self, s: Session) -> str:
         client = self.client
+        link = s.links or client  # with shards, each gradient goes out in slices
         interval = s.cfg.run.heartbeat_interval
         agent, pipelined, kind = s.agent, s.pipelined, s.algo.payload
         # a synchronous step may hold our answer up to --sync-timeout
@@ -307,7 +307,7 @@ class Worker:
             # Pipelined, the previous payload's reply has usually arrived while this one was
             # computed: the wire's round trip overlaps computation, for one version of lag.
             if pending is not None:
-                outcome = self.on_reply(client.wait(pending, timeout))
+                outcome = self.on_reply(link.wait(pending, timeout))
                 if outcome is not None:
                     return outcome
             now = time.monotonic()
@@ -317,10 +317,10 @@ class Worker:
                           env_errors=s.stepper.take_faults())
             t_last, wait0 = now, client.wait_s
             # Pipelined, the next payload rewrites these buffers before the reply: copy them.
-            pending = client.send(Message(kind, version=version, body=stats.to_body(),
-                                          tensors=tensors), copy=pipelined)
+            pending = link.send(Message(kind, version=version, body=stats.to_body(),
+                                        tensors=tensors), copy=pipelined)
             if not pipelined:
-                outcome = self.on_reply(client.wait(pending, timeout))
+                outcome = self.on_reply(link.wait(pending, timeout))
                 pending = None
                 if outcome is not None:
                     return outcome

@@ -1,4 +1,5 @@
-"""Command line: ``a3c {learner,worker,config,eval,play,plot,envs,keys,launch}`` and ``launch``.
+"""Command line: ``a3c {learner,worker,shard,config,eval,play,plot,envs,keys,launch}`` and
+``launch``.
 
 Flags are generated from the config dataclasses (their field help is the --help text), one
 section per config group; ``--help`` shows the groups the chosen ``--algo`` reads and, next to
@@ -30,6 +31,7 @@ from a3c.config.schema import (
     GROUPS,
     LaunchOptions,
     LearnerOptions,
+    ShardOptions,
     TrainConfig,
     WorkerOptions,
 )
@@ -222,6 +224,16 @@ def _worker_parser(sub: Any) -> None:
     p.set_defaults(func=cmd_worker)
 
 
+def _shard_parser(sub: Any) -> None:
+    p = sub.add_parser("shard", help="run a learner shard (1 .. K-1 of --learner-shards K) "
+                                     "that joins its head learner",
+                       description="A learner shard: joins the head learner (a3c learner "
+                                   "--learner-shards K) and applies its slice of every "
+                                   "gradient. launch starts these itself.")
+    add_settings(p, "shard", list(settings_of(ShardOptions).values()))
+    p.set_defaults(func=cmd_shard)
+
+
 def _checkpoint_flags(p: argparse.ArgumentParser, episodes: int, seed: int) -> None:
     """The flags of the commands that play a checkpoint's policy (eval, play)."""
     p.add_argument("--checkpoint", required=True, metavar="PATH",
@@ -390,6 +402,7 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _learner_parser(sub, argv)
     _worker_parser(sub)
+    _shard_parser(sub)
     _config_parser(sub, argv)
     _eval_parser(sub)
     _play_parser(sub)
@@ -423,6 +436,12 @@ def cmd_worker(ns: argparse.Namespace) -> int:
     opts = options(WorkerOptions, {k: v for k, v in vars(ns).items()
                                    if k in settings_of(WorkerOptions)})
     return int(importlib.import_module("workers.worker").run_worker(opts))
+
+
+def cmd_shard(ns: argparse.Namespace) -> int:
+    opts = options(ShardOptions, {k: v for k, v in vars(ns).items()
+                                  if k in settings_of(ShardOptions)})
+    return int(importlib.import_module("learner.shards").run_shard(opts))
 
 
 def cmd_config(ns: argparse.Namespace) -> int:

@@ -110,6 +110,11 @@ class Launcher:
         config = Resolved(cfg, self.lopts).yaml().encode()
         self.learner = Child("learner", ["learner", "--config", "-", "--no-preset"],
                              self.run.logs / "learner.log", stdin=config)
+        # --learner-shards K: shards 1 .. K-1 beside the head, each on a free loopback port
+        self.shards = [Child(f"shard-{i}", ["shard", "--join", str(self.run.path),
+                                            "--index", str(i), "--keys", lopts.keys],
+                             self.run.logs / f"shard-{i}.log")
+                       for i in range(1, lopts.learner_shards)]
         self.workers = []
         self.names: list[str] = []  # each worker's identity on the wire, made here alone
         host = socket.gethostname()
@@ -134,7 +139,7 @@ class Launcher:
                   file=sys.stderr, flush=True)
             self.learner.signal(signal.SIGTERM)
         else:
-            for c in [self.learner, *self.workers]:
+            for c in [self.learner, *self.shards, *self.workers]:
                 c.signal(signal.SIGKILL)
 
     def run_all(self, signals: bool = True) -> int:
@@ -146,12 +151,12 @@ class Launcher:
         self.started = time.time()
         try:
             self.learner.start(self.forks)
-            for w in self.workers:
+            for w in [*self.shards, *self.workers]:
                 w.start(self.forks)
         except OSError as e:  # the zygote died before it forked them
             print(f"launch: could not start the learner and workers: {e}; `{sys.executable} "
                   f"-m a3c.app.zygote < /dev/null` shows why", file=sys.stderr, flush=True)
-            for c in [self.learner, *self.workers]:
+            for c in [self.learner, *self.shards, *self.workers]:
                 c.signal(signal.SIGKILL)
             if self.made_folder and not self.run.holds_run():
                 shutil.rmtree(self.run.path, ignore_errors=True)
@@ -291,7 +296,7 @@ class Launcher:
         steps = ((None, WORKER_GRACE_S), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0))
         for sig, grace in steps if self.listened else steps[1:]:
             deadline = time.monotonic() + grace
-            for w in self.workers:
+            for w in [*self.shards, *self.workers]:
                 if sig is not None:
                     w.signal(sig)
                 if w.proc is not None:
@@ -299,7 +304,7 @@ class Launcher:
                         w.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
                     except subprocess.TimeoutExpired:
                         pass
-        for c in [self.learner, *self.workers]:
+        for c in [self.learner, *self.shards, *self.workers]:
             if c.proc is not None:
                 c.proc.wait()
 
@@ -429,7 +434,9 @@ def summary_text(s: dict[str, Any]) -> str:
     if failures:
         lines.append("  writes that failed (disk full?): "
                      + ", ".join(f"{k} {v}" for k, v in sorted(failures.items())))
-    final = "" if s.get("final_checkpoint_written", True) else " (the final one failed)"
+    final = "" if s.get("final_checkpoint_written", True) else (
+        " (the newest complete one: a learner shard was lost)"
+        if s.get("stop_reason") == "shard_lost" else " (the final one failed)")
     lines += [f"  run folder:  {s['run_dir']}",
               f"  checkpoint:  {s['checkpoint']}{final}",
               f"  TensorBoard: tensorboard --logdir {s['tensorboard_logdir']}"]

@@ -143,9 +143,29 @@ class WorkerActor:
         return proc.wait()
 
 
+class ShardActor:
+    """Runs one ``a3c shard`` (--learner-shards) on its node until its head stops it: it
+    binds every interface of its node (a port of its own choosing) with the learner's keys
+    and joins the head with a key pair of its own."""
+
+    def __init__(self, index: int, keys: dict[str, bytes], key_name: str):
+        self.index, self.key_name = index, key_name
+        self.keys = _write_keys(keys)
+
+    def node(self) -> dict[str, str]:
+        return _node()
+
+    def run(self, address: str) -> int:
+        proc = _child([sys.executable, "-m", "a3c.app.cli", "shard", "--connect", address,
+                       "--index", str(self.index), "--bind", "tcp://0.0.0.0:*", "--keys",
+                       self.keys, "--key-name", self.key_name])
+        return proc.wait()
+
+
 def _key_files(folder: Path, workers: int) -> tuple[dict[str, bytes], list[dict[str, bytes]]]:
     """What the learner gets (its pair, the allowlist) and what each worker gets (its pair,
-    the learner's public key), read from a keys folder."""
+    the learner's public key), read from a keys folder of ``workers`` pairs (a learner
+    shard's pair is one of them: see ``_shard_keys``)."""
     def read(rel: str) -> bytes:
         return (folder / rel).read_bytes()
 
@@ -158,6 +178,12 @@ def _key_files(folder: Path, workers: int) -> tuple[dict[str, bytes], list[dict[
              f"workers/worker-{i}.key_secret": read(f"workers/worker-{i}.key_secret")}
             for i in range(workers)]
     return learner, each
+
+
+def _shard_keys(learner: dict[str, bytes], pair: dict[str, bytes]) -> dict[str, bytes]:
+    """A shard serves the workers as the learner does (its pair and the allowlist) and joins
+    the head with a pair of its own."""
+    return {**learner, **pair}
 
 
 def _check_reachable(address: str) -> None:
@@ -196,7 +222,7 @@ def launch_ray(resolved: Resolved) -> int:
     # the learner's own options come from its actor (bind, keys, run folder); the rest as given
     config = Resolved(cfg, LearnerOptions(**{
         **{k: getattr(lopts, k) for k in ("resume", "max_message_mb", "max_workers", "wandb",
-                                         "device")},
+                                         "device", "learner_shards")},
         "expect_workers": lopts.expect_workers or workers})).yaml()
     _check_reachable(opts.ray_address)
     try:
@@ -204,17 +230,22 @@ def launch_ray(resolved: Resolved) -> int:
                  log_to_driver=False, include_dashboard=False)
     except (ConnectionError, RuntimeError, ValueError) as e:
         raise UserError(f"--ray-address {opts.ray_address or '(local)'}: {e}") from None
-    pg = placement_group.placement_group([{"CPU": 1}] * (workers + 1), strategy=opts.ray_strategy)
+    shards = lopts.learner_shards - 1  # beside the head, each an actor of its own
+    bundles = workers + 1 + shards
+    pg = placement_group.placement_group([{"CPU": 1}] * bundles, strategy=opts.ray_strategy)
     try:
         ready, _ = ray.wait([pg.ready()], timeout=READY_TIMEOUT_S)
         if not ready:
             free = ray.available_resources().get("CPU", 0)
-            raise UserError(f"the Ray cluster cannot place {workers + 1} one-CPU actors "
-                            f"(the learner and --workers {workers}) with {opts.ray_strategy}: "
-                            f"{free:g} CPUs free")
+            extra = f", {shards} learner shards" if shards else ""
+            raise UserError(f"the Ray cluster cannot place {bundles} one-CPU actors "
+                            f"(the learner{extra} and --workers {workers}) with "
+                            f"{opts.ray_strategy}: {free:g} CPUs free")
         with tempfile.TemporaryDirectory() as tmp:
-            curve.generate(tmp, workers)
-            learner_keys, worker_keys = _key_files(Path(tmp), workers)
+            curve.generate(tmp, workers + shards)
+            learner_keys, pairs = _key_files(Path(tmp), workers + shards)
+            worker_keys = pairs[:workers]
+            shard_keys = [_shard_keys(learner_keys, pair) for pair in pairs[workers:]]
 
         def at(i: int) -> Any:
             return strategies.PlacementGroupSchedulingStrategy(
@@ -223,7 +254,7 @@ def launch_ray(resolved: Resolved) -> int:
         learner = ray.remote(num_cpus=1, max_restarts=0)(LearnerActor).options(
             scheduling_strategy=at(0)).remote(config, str(run_dir), learner_keys)
         try:
-            result = _run_actors(ray, learner, worker_keys, at)
+            result = _run_actors(ray, learner, worker_keys, at, shard_keys)
         # only the learner's calls raise this: worker actors restart and retry their calls
         except ray.exceptions.RayActorError as e:  # its process or its node died
             print(f"launch: ray: the learner's actor died ({_first_line(e)}); the run's "
@@ -249,16 +280,32 @@ def _first_line(err: BaseException) -> str:
 
 
 def _run_actors(ray: Any, learner: Any, worker_keys: list[dict[str, bytes]],
-                at: Any) -> dict[str, Any]:
-    """Start the learner's process, then one worker actor per key set; follow the run to its
-    end. Every actor is killed on the way out, whatever the way."""
+                at: Any, shard_keys: list[dict[str, bytes]] | None = None) -> dict[str, Any]:
+    """Start the learner's process, its shards (--learner-shards), then one worker actor per
+    key set; follow the run to its end. Every actor is killed on the way out, whatever the
+    way."""
 
     pool: list[Any] = []
+    helpers: list[Any] = []
     try:
         where = ray.get(learner.start.remote())
         print(f"launch: ray: learner on {where['host']} ({where['ip']}), "
               f"node {where['node_id'][:8]}, at {where['address']}; log {where['log']}",
               flush=True)
+        first = len(worker_keys) + 1  # the shards' bundles follow the workers'
+        shard = ray.remote(num_cpus=1, max_restarts=0)(ShardActor)  # a lost one stops the run
+        for i, keys in enumerate(shard_keys or []):
+            name = next(k for k in keys if k.startswith("workers/") and
+                        k.endswith(".key_secret"))[len("workers/"):-len(".key_secret")]
+            helpers.append(shard.options(scheduling_strategy=at(first + i)).remote(
+                i + 1, keys, name))
+        if helpers:
+            shard_nodes = ray.get([h.node.remote() for h in helpers])
+            for h in helpers:
+                h.run.remote(where["address"])
+            print("launch: ray: learner shards on " + ", ".join(
+                f"{i + 1}: {n['host']} ({n['ip']}, node {n['node_id'][:8]})"
+                for i, n in enumerate(shard_nodes)), flush=True)
         actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(WorkerActor)
         pool += [actor.options(scheduling_strategy=at(i + 1)).remote(i, keys)
                  for i, keys in enumerate(worker_keys)]
@@ -273,7 +320,7 @@ def _run_actors(ray: Any, learner: Any, worker_keys: list[dict[str, bytes]],
         ray.wait(runs, num_returns=len(runs), timeout=30)
         return result
     finally:
-        for w in pool:
+        for w in [*pool, *helpers]:
             ray.kill(w)
         ray.kill(learner)
 

@@ -328,6 +328,11 @@ class LearnerOptions:
     wandb: str = opt("", "also send the metrics, config and summary to this Weights & Biases "
                      "project (pip install 'a3c-zmq[wandb]'; WANDB_MODE=offline keeps them in "
                      "the run folder)")
+    learner_shards: int = opt(1, "a3c and pg: split the flat parameter vector over this many "
+                              "learner processes, each applying its slice of every gradient "
+                              "with its own socket and optimizer state (this learner is shard "
+                              "0, the head; launch starts the others, by hand: a3c shard)",
+                              minimum=1, maximum=64)
 
 
 @dataclass
@@ -350,6 +355,26 @@ class WorkerOptions:
                                minimum=0.0)
     keys: str = opt("", "CURVE keys folder holding learner.key and workers/<key-name>.key_secret")
     key_name: str = opt("", "this worker's key pair in --keys (default: worker-<index>)")
+
+
+@dataclass
+class ShardOptions:
+    """How a learner shard (1 .. K-1 of --learner-shards K) finds its head and serves."""
+
+    connect: str = opt("tcp://127.0.0.1:5555", "the head learner's address")
+    join: str = opt("", "a run folder on this host: wait until its learner listens and connect "
+                    "to it (launch starts its shards so; --connect is then not used)")
+    index: int = opt(1, "this shard's index, 1 .. K-1 (the head is 0)", minimum=1)
+    bind: str = opt("tcp://127.0.0.1:*", "address this shard's ROUTER binds for the workers "
+                    "(* as the port: one the system chooses)")
+    advertise: str = opt("", "the host workers reach this shard at (default: the address its "
+                         "head sees it connect from, for a wildcard --bind)")
+    keys: str = opt("", "CURVE keys folder: the learner's key pair for the workers, "
+                    "workers/<key-name> to reach the head")
+    key_name: str = opt("", "this shard's key pair in --keys, to reach the head (default: "
+                        "worker-<index>)")
+    insecure: bool = opt(False, "allow binding a non-loopback address without --keys")
+    max_message_mb: float = opt(64.0, "largest message accepted, in MiB", exclusive_minimum=0.0)
 
 
 @dataclass

@@ -21,7 +21,14 @@ from typing import Any, TypeVar
 import yaml
 
 from a3c.config.algorithms import algorithm
-from a3c.config.schema import ALWAYS, GROUPS, LearnerOptions, TrainConfig, WorkerOptions
+from a3c.config.schema import (
+    ALWAYS,
+    GROUPS,
+    LearnerOptions,
+    ShardOptions,
+    TrainConfig,
+    WorkerOptions,
+)
 from a3c.errors import UserError, closest
 from a3c.wire.transport import check_address, is_loopback
 
@@ -259,6 +266,13 @@ def validate_options(obj: Any) -> None:
                             "or --insecure to accept that")
     elif isinstance(obj, WorkerOptions):
         check_address(obj.connect, "--connect")
+    elif isinstance(obj, ShardOptions):
+        check_address(obj.connect, "--connect")
+        check_address(obj.bind, "--bind")
+        if not is_loopback(obj.bind) and not obj.insecure and not obj.keys:
+            raise UserError(f"--bind {obj.bind} would expose the shard beyond this host "
+                            "without authentication: pass --keys DIR (the learner's), or "
+                            "--insecure to accept that")
 
 
 def value_of(cfg: TrainConfig, name: str) -> Any:

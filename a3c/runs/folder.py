@@ -21,10 +21,12 @@ import re
 import socket
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from a3c.errors import UserError
+from a3c.wire.transport import connect_address
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -240,3 +242,24 @@ def trim_rows(path: Path, env_steps: int) -> int:
     if dropped:
         atomic_write(Path(path), "".join(kept).encode())
     return dropped
+
+
+def await_learner(folder: str, patience: float, log: Callable[[str], None]) -> tuple[str, str]:
+    """The address and run id of the learner serving ``folder`` on this host, once it listens
+    (its status.json names a live process here); a UserError after ``patience`` seconds
+    (0: wait as long as it takes)."""
+    path = Path(folder) / "status.json"
+    start = time.monotonic()
+    said = False
+    while True:
+        status = read_json(path)
+        if isinstance(status, dict) and status.get("host") == socket.gethostname() \
+                and is_process(status.get("pid"), status.get("pid_start")) \
+                and isinstance(status.get("endpoint"), str) and status.get("run_id"):
+            return connect_address(status["endpoint"]), str(status["run_id"])
+        if not said:
+            log(f"waiting for the learner of {folder} to listen")
+            said = True
+        if patience and time.monotonic() - start > patience:
+            raise UserError(f"no learner listened for {folder} within {patience:.0f}s")
+        time.sleep(0.05)

@@ -36,9 +36,10 @@ STOP = "stop"  # learner -> worker: the run is over (body: why)
 EVAL = "eval"  # learner -> worker, answering a payload: evaluate these parameters (body: id,
 #               episodes, seed, greedy; tensor: params)
 EVALUATED = "evaluated"  # worker -> learner: the returns and lengths of those episodes
+SHARD = "shard"  # a learner shard <-> its head (body "op": join, welcome, state, ack, stop)
 
 KINDS = frozenset({HELLO, WELCOME, GRADIENTS, ROLLOUT, TRANSITIONS, PARAMS, HEARTBEAT, STATS,
-                   ERROR, STOP, EVAL, EVALUATED})
+                   ERROR, STOP, EVAL, EVALUATED, SHARD})
 
 DTYPES = frozenset({"float32", "float16", "bfloat16", "float64", "uint8", "int8", "int32",
                     "int64", "bool"})

@@ -113,12 +113,18 @@ def fake(tmp_path: Path, name: str, text: str) -> Path:
     return path
 
 
-def test_launch_ssh_starts_learns_gathers_logs_and_stops(tmp_path):
+def fake_ssh(tmp_path: Path) -> tuple[Path, dict[str, str], str]:
+    """Hosts as local folders: their root, the environment that makes ssh and scp fakes, the
+    script."""
     hosts = tmp_path / "hosts"
     env = {**os.environ, "FAKE_HOSTS": str(hosts),
            "A3C_SSH": str(fake(tmp_path, "ssh", FAKE_SSH)),
            "A3C_SCP": str(fake(tmp_path, "scp", FAKE_SCP))}
-    script = str(ROOT / "scripts" / "launch_ssh.sh")
+    return hosts, env, str(ROOT / "scripts" / "launch_ssh.sh")
+
+
+def test_launch_ssh_starts_learns_gathers_logs_and_stops(tmp_path):
+    hosts, env, script = fake_ssh(tmp_path)
     common = ["--hosts", "alpha,beta,gamma", "--python", sys.executable]
     port = free_port()
     out = subprocess.run([script, "start", *common, "--workers", "1", "--port", str(port),
@@ -144,6 +150,32 @@ def test_launch_ssh_starts_learns_gathers_logs_and_stops(tmp_path):
     assert (tmp_path / "gathered" / "beta" / "beta-worker-0.log").is_file()
     assert (tmp_path / "gathered" / "gamma" / "gamma-worker-1.log").is_file()
     assert "joined run" in (tmp_path / "gathered" / "gamma" / "gamma-worker-1.log").read_text()
+
+
+def test_launch_ssh_with_two_learner_shards_solves(tmp_path):
+    hosts, env, script = fake_ssh(tmp_path)
+    common = ["--hosts", "alpha,beta", "--python", sys.executable]
+    port = free_port()
+    out = subprocess.run([script, "start", *common, "--workers", "2", "--port", str(port),
+                          "--shards", "2", "--connect-host", "127.0.0.1", "--", *SOLVE,
+                          "--seed", "3"],
+                         env=env, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert f"learner shard 1 on alpha:{port + 1}" in out.stdout
+    run = hosts / "alpha" / "a3c-run"
+    try:
+        wait_for((run / "run" / "summary.json").is_file, 170, "the run to finish")
+    finally:
+        stop = subprocess.run([script, "stop", *common], env=env, capture_output=True,
+                              text=True, timeout=60, cwd=tmp_path)
+    assert stop.returncode == 0, stop.stderr
+    s = json.loads((run / "run" / "summary.json").read_text())
+    assert s["solved"] and s["rejected"] == {}, s
+    shard = s["learner_shards"][1]
+    assert shard["endpoint"] == f"tcp://127.0.0.1:{port + 1}" and shard["applied"] > 0, shard
+    # the workers' pairs and the shard's own, all allowlisted
+    assert len(list((run / "keys" / "allowed").iterdir())) == 3
+    assert "the head says stop" in (run / "logs" / "alpha-shard-1.log").read_text()
 
 
 FAKE_SCONTROL = """#!/usr/bin/env bash
@@ -260,3 +292,35 @@ def test_cluster_with_delay_bandwidth_limit_and_a_cut_link_still_solves(tmp_path
     stats = json.loads((tmp_path / "proxy.json").read_text())
     assert stats["cuts"] == 1
     assert stats["connections"] >= 4, stats  # both workers came back after the cut
+
+
+def test_cluster_with_two_learner_shards_on_two_hosts_solves_cartpole(tmp_path, cluster):
+    """The head on host 0, shard 1 on host 1 (bound to every interface, reached at the
+    address the head saw it connect from), workers on hosts 1 and 2; CURVE throughout."""
+    keys = tmp_path / "keys"
+    subprocess.run([*PY, "keys", "generate", str(keys), "--workers", "3"], check=True,
+                   capture_output=True, cwd=ROOT)
+    run_dir = tmp_path / "run"
+    learner = cluster(0, [*PY, "learner", "--bind", "tcp://0.0.0.0:5555", "--keys", str(keys),
+                          "--run-dir", str(run_dir), "--learner-shards", "2", *SOLVE,
+                          "--seed", "6"], tmp_path / "learner.log")
+    shard = cluster(1, [*PY, "shard", "--connect", "tcp://10.77.0.1:5555", "--index", "1",
+                        "--bind", "tcp://0.0.0.0:5600", "--keys", str(keys),
+                        "--key-name", "worker-2"], tmp_path / "shard.log")
+    workers = [cluster(i + 1, [*PY, "worker", "--connect", "tcp://10.77.0.1:5555", "--keys",
+                               str(keys), "--key-name", f"worker-{i}", "--index", str(i)],
+                       tmp_path / f"worker-{i}.log") for i in (0, 1)]
+    try:
+        learner.wait(200)
+        shard.wait(30)
+    finally:
+        stop_all(*workers, shard, learner)
+    out = (tmp_path / "learner.log").read_text()
+    assert learner.returncode == 0, out
+    assert shard.returncode == 0, (tmp_path / "shard.log").read_text()
+    assert "serving parameters" in out and "at tcp://10.77.0.2:5600" in out, out
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["solved"] and s["rejected"] == {}, s
+    head, other = s["learner_shards"]
+    assert other["endpoint"] == "tcp://10.77.0.2:5600" and other["applied"] > 0
+    assert other["rejected"] == {}

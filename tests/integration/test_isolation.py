@@ -74,8 +74,7 @@ def test_a_learner_that_fails_to_start_leaves_no_run_folder(tmp_path):
 
 def test_a_joining_worker_waits_for_a_live_learner_of_its_run_folder(tmp_path):
     from a3c.errors import UserError
-    from a3c.runs.folder import process_start
-    from workers.worker import await_learner
+    from a3c.runs.folder import await_learner, process_start
 
     run = tmp_path / "run"
     run.mkdir()

@@ -109,6 +109,26 @@ def test_launch_on_a_two_node_ray_cluster_solves_cartpole(ray_cluster, tmp_path)
     assert "without authentication" not in log
 
 
+def test_launch_on_ray_with_two_learner_shards_solves_cartpole(ray_cluster, tmp_path):
+    """The learner's shard is an actor of its own (the four CPUs: learner, shard, two
+    workers), bound to every interface of its node with the learner's keys."""
+    address, env = ray_cluster
+    run_dir = tmp_path / "run"
+    proc = subprocess.run(
+        ray_launch(address, run_dir, "--learner-shards", "2", "--target-return", "475",
+                   "--seed", "2", "--total-steps", "3000000"),
+        env=env, capture_output=True, text=True, timeout=400, cwd=ROOT)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    assert "launch: ray: learner shards on 1:" in out, out
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["solved"] and summary["rejected"] == {}, summary
+    shard = summary["learner_shards"][1]
+    assert shard["applied"] > 0 and shard["rejected"] == {}, shard
+    log = (run_dir / "logs" / "learner.log").read_text()
+    assert "shard 1 joined" in log and "without authentication" not in log, log
+
+
 def test_a_study_runs_its_trials_on_the_ray_cluster(ray_cluster, tmp_path):
     """a3c tune --backend ray: each trial's run a launch whose learner and workers are actors
     on the cluster; its evaluations reach the pruner and its final one is the trial's value."""

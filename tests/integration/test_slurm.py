@@ -51,10 +51,10 @@ class Cluster:
         assert r.returncode == 0, f"{args}: {r.stdout}{r.stderr}"
         return r.stdout
 
-    def sbatch(self, run_dir: Path, *args: str, nodes: int = 3) -> str:
+    def sbatch(self, run_dir: Path, *args: str, nodes: int = 3, export: str = "") -> str:
         job = self.run("exec", "sbatch", "--parsable", f"--nodes={nodes}",
                        f"--output={run_dir}.out", f"--chdir={ROOT}",
-                       f"--export=ALL,RUN_DIR={run_dir},PYTHON={sys.executable}",
+                       f"--export=ALL,RUN_DIR={run_dir},PYTHON={sys.executable}{export}",
                        SBATCH, *args).strip()
         assert job.isdigit(), job
         return job
@@ -124,6 +124,21 @@ def test_a_job_across_three_nodes_solves_cartpole(slurm, tmp_path):
     # the learner on node1, one worker on each of the other two nodes, over the namespaces' network
     assert info["NodeList"] == "node[1-3]"
     assert "worker node2-" in learner and "worker node3-" in learner, learner
+
+
+def test_a_job_with_two_learner_shards_solves_cartpole(slurm, tmp_path):
+    """SHARDS=2: the head and its shard on the learner's node (a second step beside the
+    learner's), the workers on the other two reaching the shard at that node's name."""
+    run_dir = tmp_path / "shards"
+    job = slurm.sbatch(run_dir, "--env", "CartPole-v1", "--target-return", "475", "--seed", "2",
+                       "--total-steps", "3000000", export=",SHARDS=2")
+    info = slurm.wait_done(job, 240)
+    assert info["JobState"] == "COMPLETED", logs(run_dir)
+    s = summary(run_dir)
+    assert s["solved"] and s["rejected"] == {}, s
+    shard = s["learner_shards"][1]
+    assert shard["endpoint"] == "tcp://node1:5556" and shard["applied"] > 0, shard
+    assert "the head says stop" in (run_dir / "shard-1.log").read_text()
 
 
 def test_scancel_leaves_a_final_checkpoint(slurm, tmp_path):
