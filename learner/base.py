@@ -69,6 +69,7 @@ class Rule:
         self.optimizer = self._optimizer(self.flat.numel)
         self.version = 0
         self.loaded: dict[str, Any] | None = None  # the checkpoint restored (--resume)
+        self.group: Any = None  # --learners: the data-parallel group (learner.dataparallel)
         # a worker's slot (the learner's roster sets it): synchronous rules combine their
         # members in slot order, so a seeded run sums in the same order every time
         self.slot_of: Callable[[bytes], int] = lambda worker: 0
@@ -172,6 +173,20 @@ class Rule:
             self.optimizer.step(self.flat.data[lo:hi], used, lr, scale)
         return norm, lr
 
+    def reduce(self, weight: float, extras: list[float] | None = None) -> list[float]:
+        """Data-parallel learners (--learners): the flat gradient, of a loss averaged over
+        ``weight`` samples, becomes the mean over every rank's samples; ``extras`` (each a sum
+        over this rank's samples) summed over the ranks, divided by all their samples."""
+        extras = extras or []
+        if self.group is None:
+            return [x / weight if weight else 0.0 for x in extras]
+        total, sums = self.group.reduce_gradient(self.flat.grad, weight, extras)
+        return [x / total if total else 0.0 for x in sums]
+
+    def learn_share(self, share: Batch, header: dict[str, Any]) -> dict[str, float]:
+        """A data-parallel rank's part of one update (the rules that have ranks define it)."""
+        raise NotImplementedError
+
     def state_dict(self) -> dict[str, Any]:
         return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
                 "version": self.version}
@@ -182,9 +197,6 @@ class Rule:
         lo, hi = self.part
         self.optimizer.load_state_dict(slice_state(state["optimizer"], lo, hi))
         self.version = int(state["version"])
-
-
-Batch = dict[str, np.ndarray]
 
 
 class RolloutRule(Rule):
@@ -214,6 +226,7 @@ def clip_grad_norm(grad: torch.Tensor, max_norm: float) -> float:
 
 
 T = TypeVar("T")
+Batch = dict[str, np.ndarray]
 
 
 class Barrier(Generic[T]):

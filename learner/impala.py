@@ -11,6 +11,8 @@ actor-critic loss. Rollouts more than --max-staleness versions old are dropped.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
@@ -31,9 +33,26 @@ class ImpalaRule(RolloutRule):
 
     def learn(self, ro: Batch, progress: float) -> dict[str, float]:
         """One optimizer step on the V-trace actor-critic loss of one rollout; bumps the
-        version."""
+        version. With data-parallel learners (--learners) each rank takes a share of the
+        rollout's env columns (V-trace runs down each column alone) and the gradients are
+        averaged."""
+        header: dict[str, Any] = {"op": "learn", "progress": progress}
+        if self.group is not None:
+            ro = self.group.share(ro, header)
+            self.group.sync(self)
+        return self.learn_share(ro, header)
+
+    def learn_share(self, ro: Batch, header: dict[str, Any]) -> dict[str, float]:
+        """The step on ``ro`` (this rank's share of a rollout, or all of it)."""
         cfg = self.cfg
+        progress = float(header["progress"])
         t_len, n = ro["mask"].shape
+        if n == 0:  # more ranks than the rollout's columns: this one adds nothing
+            self.flat.zero_grad()
+            self.reduce(0.0)
+            norm, _ = self.step(progress)
+            self.version += 1
+            return {"grad_norm": norm}
         obs = self.tensor(np.concatenate([ro["obs"], ro["last_obs"][None]]))
         mask = self.tensor(ro["mask"])
         # the state after the last step is unused
@@ -56,6 +75,8 @@ class ImpalaRule(RolloutRule):
         stats.update(head.describe(scores))
         self.flat.zero_grad()
         loss.backward()
+        if self.group is not None:  # the mean over every rank's columns
+            self.reduce(float(ro["mask"].sum()))
         norm, _ = self.step(progress)
         self.version += 1
         real = ro["mask"] > 0

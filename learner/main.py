@@ -18,7 +18,7 @@ import torch
 import zmq
 
 from a3c.acting.episodes import evaluate_episodes
-from a3c.config.algorithms import algorithm, load
+from a3c.config.algorithms import algorithm, load, shardable
 from a3c.config.resolve import Resolved
 from a3c.config.schema import LearnerOptions, TrainConfig
 from a3c.config.settings import nested, target_value
@@ -34,10 +34,11 @@ from a3c.wire.protocol import Episode, success_rate
 from a3c.wire.transport import bind_router, is_loopback
 from envs import env_info
 from learner.base import Rule
+from learner.dataparallel import head_group
 from learner.evaluation import SHARE_SEED_STRIDE, Share
 from learner.run import LearnerRun, Restored, restore
 from learner.server import EVAL_SEED_OFFSET, LearnerServer, make_server
-from learner.shards import ShardSet, shardable
+from learner.shards import ShardSet
 from learner.stoprules import StopRules
 
 _T0 = time.monotonic()
@@ -135,9 +136,14 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
                             f"(or --resume {folder.path} to continue it)")
         lock = None  # taken once bound: a busy port leaves no folder behind
     try:
+        if opts.learners > 1:  # the ranks join, and are given the head's (restored) state
+            rule.group = head_group(opts, cfg, signature, rule, log)
         return _bind_and_serve(cfg, opts, folder, rule, signature, target, restored, lock,
                                shards)
     finally:
+        if rule.group is not None:
+            rule.group.stop()
+            rule.group.close()
         if lock is not None:
             lock.release()
 
@@ -201,6 +207,8 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
     reporter = server.reporter
     signals = _install_signal_handlers(server)
     reason = server.serve()
+    if run.rule.group is not None:  # the ranks are not needed past training
+        run.rule.group.stop()
     reporter.state = "stopping"
     reporter.write_metrics(time.monotonic())
     confirmed = server.confirmation if reason == "target" else None
@@ -226,7 +234,7 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
     elif signals.skip_evaluation:
         log("the final evaluation was skipped (a signal while stopping); the summary has none")
     elif reason not in ("interrupted", "checkpoint_failed", "env_error", "rejected",
-                        "shard_lost"):
+                        "shard_lost", "learner_lost"):
         try:
             signals.interruptible = True
             played = _final_evaluation(run, server)
@@ -264,6 +272,7 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         "error": run.fault,
         "resumed_from": str(run.restored.checkpoint) if run.restored is not None else None,
         "learner_shards": run.shards.describe() if run.shards is not None else None,
+        "learners": run.rule.group.world if run.rule.group is not None else 1,
     })
     reporter.state = "done"
     reporter.write_status()
@@ -282,6 +291,10 @@ def _serve_run(run: LearnerRun, server: LearnerServer, tracker: WandbTracker | N
         how = (f"--env-errors {cfg.run.env_errors}" if reason == "env_error"
                else f"--reject-patience {cfg.run.reject_patience:g}")
         log(f"error: {run.fault} ({how}); checkpoint {newest or 'none'}")
+        return 1
+    if reason == "learner_lost":
+        log(f"error: {run.fault}; checkpoint {newest or 'none'}: --resume {folder.path} "
+            "continues the run")
         return 1
     if reason == "shard_lost":
         log(f"error: {run.fault or 'a learner shard was lost'}; newest complete checkpoint "

@@ -46,6 +46,7 @@ from a3c.wire.protocol import (
 from a3c.wire.transport import name_of, recv, send
 from learner.base import Outcome
 from learner.connections import ConnectionMonitor, HelloPacer
+from learner.dataparallel import RankLost
 from learner.evaluation import Evaluation, Evaluator
 from learner.normstats import NormStats
 from learner.reporting import Reporter
@@ -56,6 +57,7 @@ from learner.trust import Trust
 DRAIN_LIMIT = 256  # messages handled per poll before replies are flushed
 OFF_THREAD_BYTES = 1 << 20  # messages this large are decoded on the decoder's thread
 PERIODIC_S = 0.25
+SHARDS_WAIT_SAY_S = 30.0  # how often the head says it still waits for its shards
 EVAL_SEED_OFFSET = 1_000_000  # evaluation envs never share the training envs' seeds
 
 
@@ -116,10 +118,16 @@ class LearnerServer:
         self.run.begin()
         self.log(f"run {self.run.run_id} listening on {self.reporter.endpoint}")
         while self.stop.reason is None:
-            self.pump()
-            now = time.monotonic()
-            if now - self.last_periodic >= PERIODIC_S:
-                self.periodic(now)
+            try:
+                self.pump()
+                now = time.monotonic()
+                if now - self.last_periodic >= PERIODIC_S:
+                    self.periodic(now)
+            except RankLost as e:  # a data-parallel learner rank died mid-update
+                self.run.fault = str(e)
+                self.log(f"error: {e}; the run stops (a final checkpoint of the head's "
+                         "parameters is written; --resume continues it)")
+                self.stop.request("learner_lost")
         self.counters.train_wall_s = self.run.wall_s()
         self.book_held(list(self.held))
         assert self.stop.reason is not None
@@ -159,6 +167,8 @@ class LearnerServer:
             msg = decoded() if decoded else decode(frames[1:], max_bytes=self.max_bytes)
             self.reporter.count_bytes(received=msg.nbytes)
             self.dispatch(identity, msg)
+        except RankLost:
+            raise  # not this message's fault: the run stops (serve)
         except ProtocolError as err:  # bad input: an error reply and a counter, nothing else
             rejected = self.counters.rejected
             rejected[err.reason] += 1
@@ -426,6 +436,10 @@ class LearnerServer:
         """A learner shard that went silent or whose connection closed stops the run."""
         if self.shards is None:
             return
+        if not self.shards.ready() and now - self.shards.said >= SHARDS_WAIT_SAY_S:
+            self.shards.said = now  # workers are asked to wait meanwhile
+            self.log(f"{self.shards.waiting()}: start them with a3c shard --connect ADDRESS "
+                     "--index I (launch starts its own)")
         lost = self.shards.lost(now, self.run.cfg.run.heartbeat_timeout)
         if lost is not None and self.stop.reason is None:
             self.run.fault = (f"learner shard {lost.index} ({lost.host or '?'}, pid {lost.pid}, "

@@ -73,18 +73,6 @@ def split_parts(numel: int, count: int) -> list[tuple[int, int]]:
     return list(zip(bounds[:-1], bounds[1:], strict=True))
 
 
-def shardable(algo_name: str, cfg: Any, device: str) -> None:
-    """A UserError unless this run's rule can be sharded: gradients applied on arrival."""
-    algo = algorithm(algo_name)
-    if algo.payload != GRADIENTS or algo.synchronous(cfg):
-        raise UserError(f"--learner-shards: {algo_name} is not sharded (a3c and pg are: their "
-                        "gradients are applied on arrival; a2c's barrier and the rollout "
-                        "algorithms need one learner)")
-    if device not in ("cpu", "auto"):
-        raise UserError("--learner-shards: the shards apply gradients on the CPU; use --device "
-                        "cpu")
-
-
 def optimizer_tensors(state: dict[str, Any]) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """An optimizer state as message tensors (opt.<name>) and the rest (its body)."""
     tensors = {OPT_PREFIX + k: v.detach().cpu().numpy() for k, v in state.items()
@@ -136,6 +124,7 @@ class ShardSet:
         self.by_identity: dict[bytes, int] = {}
         self.collect_id = 0
         self.collecting = False
+        self.said = time.monotonic()  # when the head last said it waits for its shards
 
     def ready(self) -> bool:
         return len(self.members) == self.count - 1

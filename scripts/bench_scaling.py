@@ -6,6 +6,7 @@
     python scripts/bench_scaling.py ceiling --device cuda --json    (one JSON line a cell, no table)
     python scripts/bench_scaling.py scaling --workers 1,4,8,15 --json
     python scripts/bench_scaling.py ceiling --shards 1,2 --dtypes float32 --json
+    python scripts/bench_scaling.py learners --learners 1,2 [--env CartPole-v1] [--json]
 
 ``scaling`` launches 1, 2, 4, ... N workers (N: the cores less one, or --max-workers) and
 prints env steps/s, updates/s, the seconds to the target (CartPole: 475; with --minutes, a
@@ -304,6 +305,76 @@ def ceiling(args: argparse.Namespace) -> None:
               f"{'' if vs is None else f'{vs:.2f}x':>14}")
 
 
+def learners_once(k: int, env: str, seconds: float, workers: int, tmp: Path,
+                  algo: str = "ppo") -> dict:
+    """One ``--learners k`` run of ``algo`` for ``seconds`` (after a warm-up): updates/s and
+    each learner process's CPU ms per update."""
+    address = f"tcp://127.0.0.1:{free_port()}"
+    rendezvous = f"tcp://127.0.0.1:{free_port()}"
+    run_dir = tmp / f"learners-{algo}-{k}"
+    cli = [sys.executable, "-m", "a3c.app.cli"]
+    head = subprocess.Popen(
+        [*cli, "learner", "--env", env, "--algo", algo, "--no-preset", "--bind", address,
+         "--run-dir", str(run_dir), "--target-return", "none", "--total-steps", str(10 ** 12),
+         "--eval-episodes", "0", "--checkpoint-every", "3600", "--time-limit",
+         str(seconds + 90), "--learners", str(k), "--learners-bind", rendezvous,
+         "--expect-workers", str(workers)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=ROOT)
+    ranks = [subprocess.Popen([*cli, "rank", "--connect", rendezvous, "--rank", str(r)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=ROOT)
+             for r in range(1, k)]
+    crew = subprocess.Popen([*cli, "worker", "--connect", address, "--workers", str(workers)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=ROOT)
+    learners = [head, *ranks]
+    try:
+        deadline = time.monotonic() + 120
+        while read_status(run_dir).get("updates", 0) < 2:
+            if time.monotonic() > deadline or head.poll() is not None:
+                raise RuntimeError("the learner took no updates")
+            time.sleep(0.2)
+        time.sleep(3.0)
+        s0, cpu0 = read_status(run_dir), [process_cpu_s(p.pid) for p in learners]
+        time.sleep(seconds)
+        s1, cpu1 = read_status(run_dir), [process_cpu_s(p.pid) for p in learners]
+    finally:
+        head.send_signal(signal.SIGTERM)
+        for p in [head, *ranks, crew]:
+            try:
+                p.wait(60)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    dt = float(s1["wall_s"]) - float(s0["wall_s"])
+    updates = s1["updates"] - s0["updates"]
+    used = [b - a for a, b in zip(cpu0, cpu1, strict=True)]
+    return {"algo": algo, "env": env, "learners": k, "workers": workers,
+            "updates_per_s": updates / dt if dt else None,
+            "env_steps_per_s": (s1["env_steps"] - s0["env_steps"]) / dt if dt else None,
+            "learner_cpu_ms_per_update": 1000 * max(used) / updates if updates else None,
+            "cpu_ms_per_update_by_rank": [round(1000 * u / updates, 1) if updates else None
+                                          for u in used]}
+
+
+def learners(args: argparse.Namespace) -> None:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp_name:
+        for k in (int(x) for x in args.learners.split(",")):
+            rows.append(learners_once(k, args.env, args.seconds, args.workers, Path(tmp_name),
+                                      args.algo))
+            print(json.dumps(rows[-1]), flush=True)
+    if args.json:
+        return
+    base = next((r["learner_cpu_ms_per_update"] for r in rows if r["learners"] == 1), None)
+    print(f"\n{args.algo} on {args.env}, defaults, {args.workers} workers, {args.seconds:.0f} s "
+          "each")
+    print(f"{'learners':>8} {'updates/s':>9} {'env steps/s':>11} {'busiest cpu ms/update':>21} "
+          f"{'vs 1 learner':>12}")
+    for r in rows:
+        cpu = r["learner_cpu_ms_per_update"]
+        vs = f"{cpu / base:.2f}x" if cpu and base else ""
+        print(f"{r['learners']:>8} {r['updates_per_s']:>9.2f} {r['env_steps_per_s']:>11.0f} "
+              f"{cpu if cpu is None else round(cpu, 1)!s:>21} {vs:>12}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="what", required=True)
@@ -326,12 +397,18 @@ def main() -> None:
     ce.add_argument("--worker-seconds", type=float, default=60.0)
     ce.add_argument("--worker-rate", type=float, default=3.0,
                     help="gradients/s of one Pong worker when --worker-seconds is 0")
-    for p in (sc, ce):
+    le = sub.add_parser("learners", help="data-parallel learners: CPU per update")
+    le.add_argument("--learners", default="1,2")
+    le.add_argument("--algo", default="ppo", choices=("ppo", "impala"))
+    le.add_argument("--env", default="CartPole-v1")
+    le.add_argument("--workers", type=int, default=2)
+    le.add_argument("--seconds", type=float, default=20.0)
+    for p in (sc, ce, le):
         p.add_argument("--device", default="cpu", help="the learner's --device (cpu, cuda)")
         p.add_argument("--json", action="store_true",
                        help="only the JSON lines, one a configuration (no table)")
     args = ap.parse_args()
-    scaling(args) if args.what == "scaling" else ceiling(args)
+    {"scaling": scaling, "ceiling": ceiling, "learners": learners}[args.what](args)
 
 
 if __name__ == "__main__":

@@ -10,8 +10,9 @@
 #   1. the GPU learner (--device cuda) on PongNoFrameskip-v4 with 15 workers, ppo then impala,
 #      MINUTES each (2): env steps/s, updates/s, the return window, from each summary.json;
 #   2. the parameter server's ceiling with that learner (scripts/bench_scaling.py ceiling
-#      --json: gradients/s and the learner's CPU ms per gradient, --apply-batch 1 and auto);
-#      one learner process: --learner-shards is not built, so there is no 2- or 4-shard cell;
+#      --json: gradients/s and the learner's CPU ms per gradient, --apply-batch 1 and auto),
+#      then with 1, 2 and 4 learner shards (--learner-shards; shards apply on the CPU, so
+#      these cells' learners are CPU processes, on 16 cores the wall rates are fair too);
 #   3. A3C on CartPole-v1 to 475 with 1, 4, 8 and 15 workers (bench_scaling.py scaling --json).
 # Environment: DEVICE (cuda; cpu for a dry run here), MINUTES (2), WORKERS (15), SCALING
 # (1,4,8,15), PYTHON
@@ -92,7 +93,10 @@ say "2. the ceiling: one learner on $DEVICE, synthetic senders replaying a Pong 
 "$PYTHON" scripts/bench_scaling.py ceiling --json --device "$DEVICE" --dtypes float32 \
   --apply-batch 1,auto --senders 8 --seconds 15 --worker-seconds 0 2>>"$RUNS/ceiling.err" \
   | tee -a "$REPORT"
-say "   (no 2- or 4-shard cells: --learner-shards is not built)"
+say "   the same with 1, 2 and 4 learner shards (CPU learners, --apply-batch auto)"
+"$PYTHON" scripts/bench_scaling.py ceiling --json --shards 1,2,4 --dtypes float32 \
+  --apply-batch auto --senders 8 --seconds 10 --worker-seconds 0 2>>"$RUNS/ceiling.err" \
+  | tee -a "$REPORT"
 
 say "3. A3C on CartPole-v1 to 475, workers $SCALING (learner on $DEVICE)"
 "$PYTHON" scripts/bench_scaling.py scaling --json --env CartPole-v1 --workers "$SCALING" \

@@ -3,7 +3,7 @@
 # CURVE keys made here and copied out, logs gathered per host, one command to stop it all.
 #
 #   scripts/launch_ssh.sh start --hosts a,b,c [--workers K] [--port 5555] [--dir ~/a3c-run] \
-#       [--python python3] [--connect-host NAME] [--shards S] [-- LEARNER FLAGS...]
+#       [--python python3] [--connect-host NAME] [--shards S | --learners L] [-- LEARNER FLAGS...]
 #   scripts/launch_ssh.sh start --hostfile hosts.txt ...     # one host per line, # comments
 #   scripts/launch_ssh.sh status --hosts a,b,c [--dir ...]
 #   scripts/launch_ssh.sh logs --hosts a,b,c [--dir ...] [--into logs/]   # gather logs
@@ -18,7 +18,9 @@
 # learner is S processes (--learner-shards S), the head and S-1 shards, all on the learner's
 # host, one a core, shard i bound to PORT+i and reached at --connect-host (each with the
 # learner's keys for the workers and a pair of its own to join the head; the head tells the
-# workers where they are). SSH and SCP may be overridden
+# workers where they are). --learners L (ppo and impala): L data-parallel learner processes
+# (--learners L) on the learner's host, their rendezvous on its loopback at PORT+100. SSH and
+# SCP may be overridden
 # with the A3C_SSH and A3C_SCP environment variables (the tests run hosts as local shells).
 set -euo pipefail
 
@@ -32,6 +34,7 @@ PY=python3
 INTO=logs
 CONNECT=""
 SHARDS=1
+LEARNERS=1
 EXTRA=()
 
 die() { echo "launch_ssh: $*" >&2; exit 1; }
@@ -48,6 +51,7 @@ while [ $# -gt 0 ]; do
     --into) INTO=$2; shift 2 ;;
     --connect-host) CONNECT=$2; shift 2 ;;
     --shards) SHARDS=$2; shift 2 ;;
+    --learners) LEARNERS=$2; shift 2 ;;
     --) shift; EXTRA=("$@"); break ;;
     *) die "unknown option $1" ;;
   esac
@@ -71,6 +75,8 @@ start() {
   $SCP "$keys"/allowed/* "$LEARNER:$DIR/keys/allowed/"
   local shard_flags=()
   [ "$SHARDS" -le 1 ] || shard_flags=(--learner-shards "$SHARDS")
+  [ "$LEARNERS" -le 1 ] || shard_flags+=(--learners "$LEARNERS" \
+      --learners-bind "tcp://127.0.0.1:$(( PORT + 100 ))")
   on "$LEARNER" "cd $DIR && nohup $PY -m a3c.app.cli learner --bind tcp://0.0.0.0:$PORT \
       --keys keys --run-dir run $(q "${shard_flags[@]}" "${EXTRA[@]}") \
       > logs/$LEARNER-learner.log 2>&1 & echo \$! > learner.pid"
@@ -82,6 +88,12 @@ start() {
         --index $i --bind tcp://0.0.0.0:$(( PORT + i )) --advertise $CONNECT --keys keys \
         --key-name $pair > logs/$LEARNER-shard-$i.log 2>&1 & echo \$! >> shard.pid"
     echo "learner shard $i on $LEARNER:$(( PORT + i ))"
+  done
+  for i in $(seq 1 $(( LEARNERS - 1 ))); do
+    on "$LEARNER" "cd $DIR && nohup $PY -m a3c.app.cli rank \
+        --connect tcp://127.0.0.1:$(( PORT + 100 )) --rank $i > logs/$LEARNER-rank-$i.log 2>&1 & \
+        echo \$! >> shard.pid"
+    echo "learner rank $i on $LEARNER"
   done
   local slot=0
   for h in "${WORKER_HOSTS[@]}"; do

@@ -10,7 +10,9 @@
 # made for the job in $RUN_DIR/keys (RUN_DIR defaults to runs/slurm-$SLURM_JOB_ID).
 # SHARDS=S (a3c and pg; default 1) makes the learner S processes (--learner-shards S): the head
 # and S-1 shards on the learner's node, one a core, shard i bound to PORT+i (give that node the
-# cores: --cpus-per-task or --exclusive).
+# cores: --cpus-per-task or --exclusive). LEARNERS=K (ppo and impala) makes it K data-parallel
+# learner processes on the learner's node (--learners K, a GPU each with --device cuda), their
+# rendezvous on that node's loopback at PORT+100.
 #
 # - scancel sends SIGTERM: the learner writes a final checkpoint and stops the workers.
 # - The job is requeueable and the learner runs with `--resume auto`: a job requeued (by
@@ -48,8 +50,11 @@ mkdir -p "$RUN_DIR"
     --workers $(( N_WORKERS + SHARDS - 1 )) >/dev/null
 echo "learner on $LEARNER:$PORT, $N_WORKER_NODES worker nodes x $WORKERS_PER_NODE workers"
 
+LEARNERS=${LEARNERS:-1}
 SHARD_FLAGS=()
 [ "$SHARDS" -le 1 ] || SHARD_FLAGS=(--learner-shards "$SHARDS")
+[ "$LEARNERS" -le 1 ] || SHARD_FLAGS+=(--learners "$LEARNERS" \
+    --learners-bind "tcp://127.0.0.1:$(( PORT + 100 ))")
 srun --nodes=1 --ntasks=1 --nodelist="$LEARNER" \
     "$PY" -m a3c.app.cli learner --bind "tcp://0.0.0.0:$PORT" --keys "$RUN_DIR/keys" \
     --run-dir "$RUN_DIR/run" --resume auto "${SHARD_FLAGS[@]}" "$@" \
@@ -64,6 +69,16 @@ if [ "$SHARDS" -gt 1 ]; then
             --bind "tcp://0.0.0.0:$(( '"$PORT"' + i ))" --advertise "'"$LEARNER"'" \
             --keys "'"$RUN_DIR"'/keys" --key-name "worker-$(( '"$N_WORKERS"' + i - 1 ))" \
             >> "'"$RUN_DIR"'/shard-$i.log" 2>&1 &
+      done
+      wait' &
+  SHARD_PIDS+=($!)
+fi
+if [ "$LEARNERS" -gt 1 ]; then
+  echo "learner ranks 1 .. $(( LEARNERS - 1 )) on $LEARNER"
+  srun --nodes=1 --ntasks=1 --nodelist="$LEARNER" --overlap bash -c '
+      for i in $(seq 1 $(( '"$LEARNERS"' - 1 ))); do
+        '"$PY"' -m a3c.app.cli rank --connect "tcp://127.0.0.1:$(( '"$PORT"' + 100 ))" \
+            --rank "$i" >> "'"$RUN_DIR"'/rank-$i.log" 2>&1 &
       done
       wait' &
   SHARD_PIDS+=($!)

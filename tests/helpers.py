@@ -208,3 +208,35 @@ def load_rule_class(algo: str) -> Any:
     from a3c.config.algorithms import algorithm, load
 
     return load(algorithm(algo).rule)
+
+
+def pid_writing(log: Path, timeout: float = 30) -> int:
+    """The pid of the process whose standard output is ``log`` (a fork of launch's zygote is
+    found so: its command line is the zygote's)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for pid in os.listdir("/proc"):
+            if pid.isdigit():
+                try:
+                    if os.readlink(f"/proc/{pid}/fd/1") == str(log):
+                        return int(pid)
+                except OSError:
+                    continue
+        time.sleep(0.1)
+    raise AssertionError(f"no process writes {log}")
+
+
+def launch_and_kill(run: Path, args: list[str], log: str) -> tuple[int, str]:
+    """``launch ARGS --run-dir RUN``; once it has written two checkpoints, SIGKILL the child
+    writing logs/LOG; the launch's exit code and output."""
+    launch = subprocess.Popen([sys.executable, "-m", "a3c.app.cli", "launch", *args,
+                               "--run-dir", str(run)], stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    try:
+        wait_for(lambda: len(checkpoint_entries(run)) >= 2, 120, "two checkpoints")
+        os.kill(pid_writing(run / "logs" / log), 9)
+        out, _ = launch.communicate(timeout=120)
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+    return launch.returncode, out

@@ -1,4 +1,4 @@
-"""Command line: ``a3c {learner,worker,shard,config,eval,play,plot,envs,keys,launch}`` and
+"""Command line: ``a3c {learner,worker,shard,rank,config,eval,play,plot,envs,keys,launch}`` and
 ``launch``.
 
 Flags are generated from the config dataclasses (their field help is the --help text), one
@@ -31,6 +31,7 @@ from a3c.config.schema import (
     GROUPS,
     LaunchOptions,
     LearnerOptions,
+    RankOptions,
     ShardOptions,
     TrainConfig,
     WorkerOptions,
@@ -216,22 +217,30 @@ def _config_parser(sub: Any, argv: Sequence[str]) -> None:
     p.set_defaults(func=cmd_config)
 
 
-def _worker_parser(sub: Any) -> None:
-    p = sub.add_parser("worker", help="run worker process(es) that connect to a learner",
-                       description="Run workers: each connects to the learner, receives the "
-                                   "run's config and parameters, and sends its payloads.")
-    add_settings(p, "worker", list(settings_of(WorkerOptions).values()))
-    p.set_defaults(func=cmd_worker)
+def _process_parser(sub: Any, name: str, cls: type, func: Any, help: str,
+                    description: str) -> None:
+    """A command that runs one kind of process, its flags those of ``cls``."""
+    p = sub.add_parser(name, help=help, description=description)
+    add_settings(p, name, list(settings_of(cls).values()))
+    p.set_defaults(func=func)
 
 
-def _shard_parser(sub: Any) -> None:
-    p = sub.add_parser("shard", help="run a learner shard (1 .. K-1 of --learner-shards K) "
-                                     "that joins its head learner",
-                       description="A learner shard: joins the head learner (a3c learner "
-                                   "--learner-shards K) and applies its slice of every "
-                                   "gradient. launch starts these itself.")
-    add_settings(p, "shard", list(settings_of(ShardOptions).values()))
-    p.set_defaults(func=cmd_shard)
+def _process_parsers(sub: Any) -> None:
+    _process_parser(sub, "worker", WorkerOptions, cmd_worker,
+                    "run worker process(es) that connect to a learner",
+                    "Run workers: each connects to the learner, receives the run's config and "
+                    "parameters, and sends its payloads.")
+    _process_parser(sub, "shard", ShardOptions, cmd_shard,
+                    "run a learner shard (1 .. K-1 of --learner-shards K) that joins its head "
+                    "learner",
+                    "A learner shard: joins the head learner (a3c learner --learner-shards K) "
+                    "and applies its slice of every gradient. launch starts these itself.")
+    _process_parser(sub, "rank", RankOptions, cmd_rank,
+                    "run a data-parallel learner rank (1 .. K-1 of --learners K) that joins "
+                    "its head learner",
+                    "A data-parallel learner rank: joins the head learner's rendezvous (a3c "
+                    "learner --learners K) and learns on its share of every update. launch "
+                    "starts these itself.")
 
 
 def _checkpoint_flags(p: argparse.ArgumentParser, episodes: int, seed: int) -> None:
@@ -401,8 +410,7 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     _learner_parser(sub, argv)
-    _worker_parser(sub)
-    _shard_parser(sub)
+    _process_parsers(sub)  # worker, shard, rank
     _config_parser(sub, argv)
     _eval_parser(sub)
     _play_parser(sub)
@@ -442,6 +450,12 @@ def cmd_shard(ns: argparse.Namespace) -> int:
     opts = options(ShardOptions, {k: v for k, v in vars(ns).items()
                                   if k in settings_of(ShardOptions)})
     return int(importlib.import_module("learner.shards").run_shard(opts))
+
+
+def cmd_rank(ns: argparse.Namespace) -> int:
+    opts = options(RankOptions, {k: v for k, v in vars(ns).items()
+                                 if k in settings_of(RankOptions)})
+    return int(importlib.import_module("learner.dataparallel").run_rank(opts))
 
 
 def cmd_config(ns: argparse.Namespace) -> int:

@@ -49,6 +49,13 @@ from envs import check_spec
 
 FREE_PORT = "tcp://127.0.0.1:*"  # the learner binds a port the system chooses
 
+
+def free_port() -> int:
+    """A loopback port free now (for a rendezvous whose port must be named in advance)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
 POLL_S = 0.2
 PLAIN_EVERY_S = 2.0
 WORKER_GRACE_S = 5.0
@@ -104,8 +111,11 @@ class Launcher:
         # the first synchronous step waits for the workers started here, unless told otherwise
         source = resolved.sources.get("expect_workers", DEFAULT)
         given = source == FLAG or source.startswith("--config")
+        learners_bind = lopts.learners_bind
+        if lopts.learners > 1 and resolved.sources.get("learners_bind", DEFAULT) == DEFAULT:
+            learners_bind = f"tcp://127.0.0.1:{free_port()}"  # runs side by side never share
         self.lopts = dataclasses.replace(
-            lopts, bind=bind, run_dir=str(self.run.path),
+            lopts, bind=bind, run_dir=str(self.run.path), learners_bind=learners_bind,
             expect_workers=lopts.expect_workers if given else opts.workers)
         config = Resolved(cfg, self.lopts).yaml().encode()
         self.learner = Child("learner", ["learner", "--config", "-", "--no-preset"],
@@ -115,6 +125,10 @@ class Launcher:
                                             "--index", str(i), "--keys", lopts.keys],
                              self.run.logs / f"shard-{i}.log")
                        for i in range(1, lopts.learner_shards)]
+        # --learners K: data-parallel ranks 1 .. K-1, joining the head's rendezvous
+        self.shards += [Child(f"rank-{i}", ["rank", "--connect", learners_bind,
+                                            "--rank", str(i)], self.run.logs / f"rank-{i}.log")
+                        for i in range(1, lopts.learners)]
         self.workers = []
         self.names: list[str] = []  # each worker's identity on the wire, made here alone
         host = socket.gethostname()

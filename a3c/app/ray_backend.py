@@ -219,6 +219,10 @@ def launch_ray(resolved: Resolved) -> int:
         raise UserError(f"{run_dir} already holds a run; pass a new --run-dir "
                         f"(or --resume {run_dir} to continue it)")
     workers = opts.workers
+    if lopts.learners > 1:
+        raise UserError("--backend ray does not place data-parallel learners (--learners) yet: "
+                        "use the local launch, scripts/launch_ssh.sh --learners or "
+                        "LEARNERS= with scripts/slurm.sbatch")
     # the learner's own options come from its actor (bind, keys, run folder); the rest as given
     config = Resolved(cfg, LearnerOptions(**{
         **{k: getattr(lopts, k) for k in ("resume", "max_message_mb", "max_workers", "wandb",

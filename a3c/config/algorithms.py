@@ -174,3 +174,35 @@ def load(path: str) -> Any:
     holds it (``learner.main`` for rules, ``workers.worker`` for agents), never from here."""
     module, _, attr = path.partition(":")
     return getattr(importlib.import_module(module), attr)
+
+
+DATA_PARALLEL = ("ppo", "impala")  # --learners: the rules that learn from shared rollouts
+
+
+def shardable(algo_name: str, cfg: TrainConfig, device: str) -> None:
+    """A UserError unless this run's rule can be sharded (--learner-shards): gradients
+    applied on arrival, on the CPU."""
+    algo = algorithm(algo_name)
+    if algo.payload != GRADIENTS or algo.synchronous(cfg):
+        raise UserError(f"--learner-shards: {algo_name} is not sharded (a3c and pg are: their "
+                        "gradients are applied on arrival; a2c's barrier and the rollout "
+                        "algorithms need one learner, or data-parallel ones: --learners)")
+    if device not in ("cpu", "auto"):
+        raise UserError("--learner-shards: the shards apply gradients on the CPU; use --device "
+                        "cpu")
+
+
+def data_parallel(algo_name: str) -> None:
+    """A UserError unless this algorithm has data-parallel learners (--learners)."""
+    if algo_name not in DATA_PARALLEL:
+        raise UserError(f"--learners: {algo_name} has no data-parallel learners (ppo and impala "
+                        "do; a3c and pg shard theirs: --learner-shards)")
+
+
+def check_learner_split(cfg: TrainConfig, learner_shards: int, learners: int,
+                        device: str) -> None:
+    """--learner-shards and --learners are possible for this run's algorithm."""
+    if learner_shards > 1:
+        shardable(cfg.algo, cfg, device)
+    if learners > 1:
+        data_parallel(cfg.algo)

@@ -21,7 +21,7 @@ from typing import Any
 
 import yaml
 
-from a3c.config.algorithms import ALGORITHMS, algorithm
+from a3c.config.algorithms import ALGORITHMS, algorithm, check_learner_split
 from a3c.config.presets import defaults_for, kind_defaults_for, preset_for
 from a3c.config.schema import GROUPS, LaunchOptions, LearnerOptions, TrainConfig
 from a3c.config.settings import (
@@ -128,6 +128,8 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
 
     out = Resolved(cfg, options(LearnerOptions, pick(LearnerOptions)),
                    options(LaunchOptions, pick(LaunchOptions)))
+    check_learner_split(cfg, out.learner.learner_shards, out.learner.learners,
+                        out.learner.device)
     out.sources = {name: sources.get(name, DEFAULT)
                    for cls in (TrainConfig, LearnerOptions, LaunchOptions)
                    for name in settings_of(cls)}

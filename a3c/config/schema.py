@@ -333,6 +333,14 @@ class LearnerOptions:
                               "with its own socket and optimizer state (this learner is shard "
                               "0, the head; launch starts the others, by hand: a3c shard)",
                               minimum=1, maximum=64)
+    learners: int = opt(1, "ppo and impala: this many data-parallel learner processes share "
+                        "each update's rollouts and average their gradients "
+                        "(torch.distributed: gloo on the CPU, nccl with --device cuda, a GPU "
+                        "each); this learner is rank 0, the head; launch starts the others, "
+                        "by hand: a3c rank", minimum=1, maximum=64)
+    learners_bind: str = opt("tcp://127.0.0.1:29400", "--learners: where rank 0 hosts the "
+                             "ranks' rendezvous (its traffic is not encrypted: loopback or a "
+                             "trusted network; launch chooses a free loopback port)")
 
 
 @dataclass
@@ -375,6 +383,14 @@ class ShardOptions:
                         "worker-<index>)")
     insecure: bool = opt(False, "allow binding a non-loopback address without --keys")
     max_message_mb: float = opt(64.0, "largest message accepted, in MiB", exclusive_minimum=0.0)
+
+
+@dataclass
+class RankOptions:
+    """How a data-parallel learner rank (1 .. K-1 of --learners K) finds its head."""
+
+    connect: str = opt("tcp://127.0.0.1:29400", "the head learner's --learners-bind")
+    rank: int = opt(1, "this learner's rank, 1 .. K-1 (the head is 0)", minimum=1)
 
 
 @dataclass

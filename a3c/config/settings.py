@@ -25,6 +25,7 @@ from a3c.config.schema import (
     ALWAYS,
     GROUPS,
     LearnerOptions,
+    RankOptions,
     ShardOptions,
     TrainConfig,
     WorkerOptions,
@@ -264,7 +265,19 @@ def validate_options(obj: Any) -> None:
             raise UserError(f"--bind {obj.bind} would expose the learner beyond this host "
                             "without authentication: pass --keys DIR (a3c keys generate DIR), "
                             "or --insecure to accept that")
+        if obj.learners > 1:
+            check_address(obj.learners_bind, "--learners-bind")
+            if not is_loopback(obj.learners_bind) and not obj.insecure:
+                raise UserError(f"--learners-bind {obj.learners_bind}: the learners' own "
+                                "traffic (torch.distributed) is not encrypted or "
+                                "authenticated; pass --insecure to accept that on a trusted "
+                                "network")
+        if obj.learners > 1 and obj.learner_shards > 1:
+            raise UserError("--learners and --learner-shards: one or the other (data-parallel "
+                            "learners for ppo and impala, shards for a3c and pg)")
     elif isinstance(obj, WorkerOptions):
+        check_address(obj.connect, "--connect")
+    elif isinstance(obj, RankOptions):
         check_address(obj.connect, "--connect")
     elif isinstance(obj, ShardOptions):
         check_address(obj.connect, "--connect")

@@ -117,12 +117,17 @@ def test_bench_scaling_ceiling_prints_one_json_line_a_cell_with_the_learners_cpu
 
     out = subprocess.run([sys.executable, "scripts/bench_scaling.py", "ceiling", "--json",
                           "--dtypes", "float32", "--apply-batch", "1,auto", "--senders", "2",
-                          "--seconds", "2", "--worker-seconds", "0"],
+                          "--seconds", "2", "--worker-seconds", "0", "--shards", "1,2"],
                          capture_output=True, text=True, cwd=ROOT, timeout=300, check=True)
     rows = [json.loads(line) for line in out.stdout.splitlines()]
-    assert [r["apply_batch"] for r in rows] == ["1", "auto"]
+    assert [(r["shards"], r["apply_batch"]) for r in rows] == [(1, "1"), (1, "auto"),
+                                                               (2, "1"), (2, "auto")]
     for r in rows:
         assert r["learner_device"] == "cpu" and r["grads_per_s"] > 0 and r["dropped"] == 0
         assert 0 < r["learner_cpu_ms_per_gradient"] < 1000
         assert r["steps_per_s"] <= r["grads_per_s"] + 1e-9  # a step applies one or more
+        # the busiest learner process's figure, one a shard
+        assert len(r["cpu_ms_per_gradient_by_shard"]) == r["shards"]
+        assert r["learner_cpu_ms_per_gradient"] == pytest.approx(
+            max(r["cpu_ms_per_gradient_by_shard"]), abs=1e-3)
     assert "Pong CNN-LSTM" in out.stderr

@@ -195,6 +195,25 @@ def test_a_setting_the_algorithm_does_not_read_is_refused(tmp_path):
     no_traceback(proc)
 
 
+def test_a_learner_split_the_algorithm_cannot_take_is_one_line(tmp_path):
+    cases = [
+        (["--algo", "a2c", "--learner-shards", "2"], "--learner-shards: a2c is not sharded"),
+        (["--algo", "ppo", "--learner-shards", "2"], "--learner-shards: ppo is not sharded"),
+        (["--algo", "a3c", "--learners", "2"], "--learners: a3c has no data-parallel learners"),
+        (["--algo", "ppo", "--learners", "2", "--learner-shards", "2"], "one or the other"),
+        (["--algo", "ppo", "--learners", "2", "--learners-bind", "tcp://0.0.0.0:4000"],
+         "not encrypted or authenticated; pass --insecure"),
+    ]
+    for args, said in cases:
+        with pytest.raises(UserError, match=re.escape(said)):
+            resolved(parse(*args))
+    proc = cli("launch", "--algo", "dqn", "--learner-shards", "2", "--run-dir",
+               str(tmp_path / "r"))
+    assert proc.returncode == 2 and "--learner-shards: dqn is not sharded" in proc.stderr
+    no_traceback(proc)
+    assert not (tmp_path / "r").exists()
+
+
 def test_a3c_config_prints_the_resolved_values_and_their_sources(tmp_path):
     proc = cli("config", "--env", "PongNoFrameskip-v4", "--algo", "a3c", "--lr", "3e-4",
                check=True, timeout=60)

@@ -178,6 +178,28 @@ def test_launch_ssh_with_two_learner_shards_solves(tmp_path):
     assert "the head says stop" in (run / "logs" / "alpha-shard-1.log").read_text()
 
 
+def test_launch_ssh_with_two_data_parallel_learners_solves(tmp_path):
+    hosts, env, script = fake_ssh(tmp_path)
+    common = ["--hosts", "alpha,beta", "--python", sys.executable]
+    port = free_port()
+    out = subprocess.run([script, "start", *common, "--workers", "2", "--port", str(port),
+                          "--learners", "2", "--connect-host", "127.0.0.1", "--", *SOLVE,
+                          "--algo", "ppo", "--seed", "3"],
+                         env=env, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "learner rank 1 on alpha" in out.stdout
+    run = hosts / "alpha" / "a3c-run"
+    try:
+        wait_for((run / "run" / "summary.json").is_file, 170, "the run to finish")
+    finally:
+        subprocess.run([script, "stop", *common], env=env, capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path)
+    s = json.loads((run / "run" / "summary.json").read_text())
+    assert s["solved"] and s["learners"] == 2, s
+    rank = (run / "logs" / "alpha-rank-1.log").read_text()
+    assert f"the head says stop after {s['updates']} updates" in rank, rank
+
+
 FAKE_SCONTROL = """#!/usr/bin/env bash
 # scontrol show hostnames LIST: this machine twice (learner node, one worker node)
 printf 'localhost\\n127.0.0.1\\n'

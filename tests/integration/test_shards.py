@@ -16,7 +16,7 @@ import zmq
 from a3c.runs.checkpoint import latest_checkpoint
 from a3c.wire.protocol import ERROR, GRADIENTS, HELLO, WELCOME, Message, Stats, decode
 from a3c.wire.transport import connect_dealer, recv, routing_id, send
-from tests.helpers import ROOT, checkpoint_entries, cli, free_port, status_of, wait_for
+from tests.helpers import ROOT, cli, free_port, launch_and_kill, status_of, wait_for
 
 PY = [sys.executable, "-m", "a3c.app.cli"]
 
@@ -116,21 +116,8 @@ def test_a_killed_shard_stops_the_run_and_a_resume_with_shards_finishes_it(tmp_p
     args = ["--workers", "2", "--learner-shards", "2", "--plain", "--seed", "3",
             "--target-return", "none", "--total-steps", "600000", "--checkpoint-every", "0.3",
             "--eval-episodes", "4"]
-    launch = subprocess.Popen([*PY, "launch", *args, "--run-dir", str(run)],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                              cwd=ROOT)
-    try:
-        wait_for(lambda: len(checkpoint_entries(run)) >= 2, 120, "two checkpoints")
-        pids = [int(line.split("pid ")[1].split(")")[0])
-                for line in (run / "logs" / "learner.log").read_text().splitlines()
-                if "shard 1 joined" in line]
-        assert len(pids) == 1
-        subprocess.run(["kill", "-9", str(pids[0])], check=True)
-        out, _ = launch.communicate(timeout=120)
-    finally:
-        if launch.poll() is None:
-            launch.kill()
-    assert launch.returncode == 1, out
+    code, out = launch_and_kill(run, args, "shard-1.log")
+    assert code == 1, out
     lost = json.loads((run / "summary.json").read_text())
     assert lost["stop_reason"] == "shard_lost" and not lost["final_checkpoint_written"], lost
     assert "learner shard 1" in lost["error"]

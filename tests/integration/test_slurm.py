@@ -141,6 +141,19 @@ def test_a_job_with_two_learner_shards_solves_cartpole(slurm, tmp_path):
     assert "the head says stop" in (run_dir / "shard-1.log").read_text()
 
 
+def test_a_job_with_two_data_parallel_learners_solves_cartpole(slurm, tmp_path):
+    """LEARNERS=2: ppo's two learner ranks on the learner's node, a second step beside it."""
+    run_dir = tmp_path / "learners"
+    job = slurm.sbatch(run_dir, "--env", "CartPole-v1", "--algo", "ppo", "--seed", "2",
+                       "--total-steps", "3000000", export=",LEARNERS=2")
+    info = slurm.wait_done(job, 240)
+    assert info["JobState"] == "COMPLETED", logs(run_dir)
+    s = summary(run_dir)
+    assert s["solved"] and s["learners"] == 2, s
+    rank = (run_dir / "rank-1.log").read_text()
+    assert f"the head says stop after {s['updates']} updates" in rank, rank
+
+
 def test_scancel_leaves_a_final_checkpoint(slurm, tmp_path):
     run_dir = tmp_path / "cancel"
     job = slurm.sbatch(run_dir, "--env", "CartPole-v1", "--target-return", "none",

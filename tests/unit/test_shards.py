@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 import torch
 
+from a3c.config.algorithms import shardable
 from a3c.errors import UserError
 from a3c.wire.protocol import GRADIENTS, PARAMS, WELCOME, Message
 from learner.optim import join_states, slice_state
-from learner.shards import shardable, split_parts
+from learner.shards import split_parts
 from tests.helpers import config
 from tests.unit.test_learner_rule import make_rule
 from workers.shards import ShardLinks
