@@ -218,7 +218,9 @@ def test_a_study_runs_each_trial_as_a_slurm_job_and_cancels_a_pruned_one(slurm, 
     study = tmp_path / "study"
     out = slurm.run("exec", sys.executable, "-m", "a3c.app.cli", "tune", "--backend", "slurm",
                     "--env", "CartPole-v1", "--algo", "a3c", "--trials", "2", "--workers", "1",
-                    "--total-steps", "40000", "--eval-every", "10000", "--eval-episodes", "5",
+                    # a budget the hopeless trial cannot finish before it is judged (40k
+                    # steps once ran out first on a loaded machine)
+                    "--total-steps", "300000", "--eval-every", "10000", "--eval-episodes", "5",
                     "--space", str(space), "--sampler-seed", "6", "--prune-warmup", "1",
                     "--study-name", "s", "--study-dir", str(study), "--plain", timeout=400)
     trials = optuna.load_study(study_name="s", storage=f"sqlite:///{study / 'study.db'}"
