@@ -9,6 +9,7 @@ v+1. Rules never touch sockets.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
@@ -16,11 +17,11 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 import torch
 
-from a3c.config.algorithms import algorithm
+from a3c.config.algorithms import algorithm, load
 from a3c.config.schema import TrainConfig
 from a3c.losses import clip_scale
-from a3c.nn.models import ActorCritic, Model
-from a3c.nn.params import FlatParams
+from a3c.nn.models import ActorCritic, Model, build_model, signature_extra
+from a3c.nn.params import FlatParams, model_signature
 from a3c.wire.payloads import RolloutSchema, check_rollout
 from a3c.wire.protocol import Message
 from envs import EnvInfo
@@ -68,7 +69,7 @@ class Rule:
         self.part = (0, self.flat.numel)  # the slice of the flat vector this learner owns
         self.optimizer = self._optimizer(self.flat.numel)
         self.version = 0
-        self.loaded: dict[str, Any] | None = None  # the checkpoint restored (--resume)
+        self.loaded: dict[str, Any] | None = None  # of the checkpoint restored (--resume)
         self.group: Any = None  # --learners: the data-parallel group (learner.dataparallel)
         # a worker's slot (the learner's roster sets it): synchronous rules combine their
         # members in slot order, so a seeded run sums in the same order every time
@@ -177,10 +178,8 @@ class Rule:
         """Data-parallel learners (--learners): the flat gradient, of a loss averaged over
         ``weight`` samples, becomes the mean over every rank's samples; ``extras`` (each a sum
         over this rank's samples) summed over the ranks, divided by all their samples."""
-        extras = extras or []
-        if self.group is None:
-            return [x / weight if weight else 0.0 for x in extras]
-        total, sums = self.group.reduce_gradient(self.flat.grad, weight, extras)
+        assert self.group is not None
+        total, sums = self.group.reduce_gradient(self.flat.grad, weight, extras or [])
         return [x / total if total else 0.0 for x in sums]
 
     def learn_share(self, share: Batch, header: dict[str, Any]) -> dict[str, float]:
@@ -193,7 +192,9 @@ class Rule:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])  # copies onto the model's device
-        self.loaded = state
+        # what a sharded or data-parallel head hands its peers (not the whole checkpoint: a
+        # replay in it would be held for the run)
+        self.loaded = {"optimizer": state["optimizer"], "shards": state.get("shards", [])}
         lo, hi = self.part
         self.optimizer.load_state_dict(slice_state(state["optimizer"], lo, hi))
         self.version = int(state["version"])
@@ -264,3 +265,24 @@ class Barrier(Generic[T]):
         if order is not None:
             members = {w: members[w] for w in sorted(members, key=lambda w: (order(w), w))}
         return members
+
+
+def rule_for(cfg: TrainConfig, env: EnvInfo, device: torch.device | None = None
+             ) -> tuple[Rule, str]:
+    """The run's update rule on a new model of its config (on ``device``), and the model's
+    signature (what the learner, its shards and ranks compare)."""
+    model = build_model(cfg, env.observation_space, env.action_space)
+    signature = model_signature(model, signature_extra(cfg, env.observation_space,
+                                                       env.action_space))
+    if device is not None:
+        model = model.to(device)
+    rule: Rule = load(algorithm(cfg.algo).rule)(model, cfg, env)
+    return rule, signature
+
+
+def say(text: str) -> None:
+    """A line to stderr; lost, not fatal, when its file cannot be written (a full disk)."""
+    try:
+        print(text, file=sys.stderr, flush=True)
+    except OSError:
+        pass

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import datetime
 import re
-import sys
 from collections.abc import Callable
 from functools import partial
 from typing import Any
@@ -33,14 +32,13 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
-from a3c.config.algorithms import algorithm, data_parallel, load
+from a3c.config.algorithms import data_parallel
 from a3c.config.schema import RankOptions
 from a3c.config.settings import from_dict, nested
 from a3c.errors import UserError
-from a3c.nn.models import build_model, configure_torch, signature_extra
-from a3c.nn.params import model_signature
+from a3c.nn.models import configure_torch
 from envs import env_info
-from learner.base import Batch, Rule
+from learner.base import Batch, Rule, rule_for, say
 
 PER_COLUMN = frozenset({"last_value", "h0", "c0", "last_obs"})  # [N, ...]; the rest [T, N, ...]
 JOIN_TIMEOUT_S = 120.0
@@ -220,13 +218,6 @@ def head_group(opts: Any, cfg: Any, signature: str, rule: Rule,
     return group
 
 
-def _say(text: str) -> None:
-    try:
-        print(text, file=sys.stderr, flush=True)
-    except OSError:
-        pass
-
-
 def run_rank(opts: RankOptions) -> int:
     """A learner rank 1 .. K-1: join the head's rendezvous, then learn on every share it is
     sent until the head says stop (0) or is lost (1)."""
@@ -249,36 +240,37 @@ def run_rank(opts: RankOptions) -> int:
     device = torch.device("cpu")
     if str(given.get("device", "cpu")).startswith("cuda") and torch.cuda.is_available():
         device = torch.device("cuda", opts.rank % torch.cuda.device_count())
-    model = build_model(cfg, info.observation_space, info.action_space)
-    signature = model_signature(model, signature_extra(cfg, info.observation_space,
-                                                       info.action_space))
+    rule, signature = rule_for(cfg, info, device)
     if signature != given["signature"]:
         raise UserError(f"this rank builds model {signature} but the head has "
                         f"{given['signature']}: are both running the same version?")
-    rule: Rule = load(algorithm(cfg.algo).rule)(model.to(device), cfg, info)
-    dist.init_process_group("nccl" if device.type == "cuda" else "gloo", store=store,
-                            rank=opts.rank, world_size=world,
-                            timeout=datetime.timedelta(seconds=COLLECTIVE_TIMEOUT_S))
+    try:
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo", store=store,
+                                rank=opts.rank, world_size=world,
+                                timeout=datetime.timedelta(seconds=COLLECTIVE_TIMEOUT_S))
+    except (RuntimeError, ValueError) as e:
+        raise UserError(f"rank {opts.rank} could not join the head at {opts.connect} "
+                        f"({_why(e)}): is another rank {opts.rank} there already?") from None
     group = Group(opts.rank, world, device)
     rule.group = group
     if hasattr(rule, "rng"):  # each rank draws its own minibatches
         rule.rng = np.random.default_rng(cfg.seed + 7919 * opts.rank)
     try:
         group.sync(rule, optimizer=True)
-        _say(f"{name}: joined ({cfg.algo} on {cfg.env}, {rule.flat.numel:,} parameters, "
+        say(f"{name}: joined ({cfg.algo} on {cfg.env}, {rule.flat.numel:,} parameters, "
              f"{world} learners)")
         updates = 0
         while True:
             header = group.receive_header()
             if header.get("op") == "stop":
-                _say(f"{name}: the head says stop after {updates} updates")
+                say(f"{name}: the head says stop after {updates} updates")
                 return 0
             share = group.receive_share(header)  # the order rank 0 sends them in (share)
             group.sync(rule)
             rule.learn_share(share, header)
             updates += 1
     except RankLost as e:
-        _say(f"{name}: error: {e}; this rank stops")
+        say(f"{name}: error: {e}; this rank stops")
         return 1
     finally:
         group.close()

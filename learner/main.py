@@ -23,8 +23,7 @@ from a3c.config.resolve import Resolved
 from a3c.config.schema import LearnerOptions, TrainConfig
 from a3c.config.settings import nested, target_value
 from a3c.errors import UserError
-from a3c.nn.models import build_model, configure_torch, signature_extra
-from a3c.nn.params import model_signature
+from a3c.nn.models import configure_torch
 from a3c.runs.checkpoint import has_checkpoints
 from a3c.runs.folder import RunDir, RunLock, atomic_write, default_run_dir, trim_rows
 from a3c.runs.metrics import MetricsLogger, columns, mean_std
@@ -33,7 +32,7 @@ from a3c.wire.keys import server_keys, start_authenticator
 from a3c.wire.protocol import Episode, success_rate
 from a3c.wire.transport import bind_router, is_loopback
 from envs import env_info
-from learner.base import Rule
+from learner.base import Rule, rule_for
 from learner.dataparallel import head_group
 from learner.evaluation import SHARE_SEED_STRIDE, Share
 from learner.run import LearnerRun, Restored, restore
@@ -101,10 +100,7 @@ def run_learner(cfg: TrainConfig, opts: LearnerOptions) -> int:
     target = resolve_target(cfg.stop.target_return, info.reward_threshold)
     rule_class: type[Rule] = load(algo.rule)
     device = learner_device(opts.device, cfg.algo, rule_class.host_only)
-    model = build_model(cfg, info.observation_space, info.action_space)
-    signature = model_signature(model, signature_extra(cfg, info.observation_space,
-                                                       info.action_space))
-    rule = rule_class(model.to(device), cfg, info)
+    rule, signature = rule_for(cfg, info, device)
     shards = None
     if opts.learner_shards > 1:  # this learner owns slice 0 (before a resume loads its state)
         shardable(cfg.algo, cfg, opts.device)

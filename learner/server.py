@@ -110,7 +110,7 @@ class LearnerServer:
 
         self.monitor = ConnectionMonitor(sock, closed, failed, log)
         self.peer: tuple[str | None, int | None] = (None, None)  # of the message in hand
-        self.peer_address: str | None = None
+        self.in_hand: list[zmq.Frame] = []  # the frames of that message
         self.curve = bool(sock.getsockopt(zmq.CURVE_SERVER))  # senders carry a ZAP User-Id
 
     def serve(self) -> str:
@@ -162,7 +162,7 @@ class LearnerServer:
         message; never raises on bad input."""
         identity = frames[0].bytes
         self.peer = _peer(frames, self.curve)
-        self.peer_address = _peer_address(frames)
+        self.in_hand = frames
         try:
             msg = decoded() if decoded else decode(frames[1:], max_bytes=self.max_bytes)
             self.reporter.count_bytes(received=msg.nbytes)
@@ -191,8 +191,9 @@ class LearnerServer:
                                                   "(--learner-shards 1)")
             if msg.body.get("op") != "join" and msg.run_id != self.run.run_id:
                 raise ProtocolError("run_id", f"run {msg.run_id!r} is not {self.run.run_id}")
-            self._send(identity, self.shards.on_message(identity, msg, self.peer,
-                                                        self.peer_address, self.run), copy=True)
+            address = _peer_address(self.in_hand)  # where a shard joins from (only then)
+            self._send(identity, self.shards.on_message(identity, msg, self.peer, address,
+                                                        self.run), copy=True)
             return
         entry = self.roster.known(identity, msg.run_id, self.run.run_id, self.peer)
         if msg.kind == self.algo.payload and self.final:

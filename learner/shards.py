@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 import os
 import socket
-import sys
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -34,12 +33,10 @@ import numpy as np
 import torch
 import zmq
 
-from a3c.config.algorithms import algorithm, load
 from a3c.config.schema import ShardOptions
 from a3c.config.settings import from_dict, nested
 from a3c.errors import UserError
-from a3c.nn.models import build_model, configure_torch, signature_extra
-from a3c.nn.params import model_signature
+from a3c.nn.models import configure_torch
 from a3c.runs.folder import await_learner
 from a3c.wire.keys import client_keys, server_keys, start_authenticator
 from a3c.wire.protocol import (
@@ -55,9 +52,16 @@ from a3c.wire.protocol import (
     error_message,
     require,
 )
-from a3c.wire.transport import bind_router, connect_dealer, recv, routing_id, send
+from a3c.wire.transport import (
+    bind_router,
+    connect_address,
+    connect_dealer,
+    recv,
+    routing_id,
+    send,
+)
 from envs import env_info
-from learner.base import Outcome, Rule
+from learner.base import Outcome, Rule, rule_for, say
 from learner.optim import join_states, slice_state
 
 STATE_S = 0.25  # a shard's report to its head: version, counters, its parameters
@@ -186,7 +190,7 @@ class ShardSet:
                                               "lost shard stops the run (resume it)")
         host = str(body.get("host", ""))
         advertise = body.get("advertise") or ""
-        endpoint = _reachable(endpoint, str(advertise) or address)
+        endpoint = connect_address(endpoint, str(advertise) or address)
         self.members[index] = ShardEntry(index, identity, endpoint, host,
                                          int(body.get("pid", 0) or 0), peer[1],
                                          time.monotonic())
@@ -270,27 +274,7 @@ class ShardSet:
                                              body={"op": "stop", "reason": reason or "stopped"}))
 
 
-def _reachable(endpoint: str, host: str | None) -> str:
-    """A shard's bound endpoint as workers elsewhere reach it: a wildcard host becomes the
-    address its head saw it connect from (or --advertise)."""
-    if not endpoint.startswith("tcp://"):
-        return endpoint
-    bound, port = endpoint[6:].rsplit(":", 1)
-    if bound in ("*", "0.0.0.0", "[::]", "::") and host:
-        bound = host
-    elif bound in ("*", "0.0.0.0", "[::]", "::"):
-        bound = "127.0.0.1"
-    return f"tcp://{bound}:{port}"
-
-
 # --- the shard process -------------------------------------------------------------------
-
-
-def _say(text: str) -> None:
-    try:
-        print(text, file=sys.stderr, flush=True)
-    except OSError:
-        pass
 
 
 class Shard:
@@ -317,7 +301,7 @@ class Shard:
         self.signature = ""
 
     def log(self, text: str) -> None:
-        _say(f"shard {self.opts.index}: {text}")
+        say(f"shard {self.opts.index}: {text}")
 
     def join(self) -> None:
         """Join the head: its welcome gives the run, the slice and its state."""
@@ -344,15 +328,10 @@ class Shard:
     def _build(self, welcome: Message) -> None:
         body = welcome.body
         cfg = from_dict(body["config"])
-        algo = algorithm(cfg.algo)
-        info = env_info(cfg.env, cfg.env_kwargs)
-        model = build_model(cfg, info.observation_space, info.action_space)
-        self.signature = model_signature(model, signature_extra(cfg, info.observation_space,
-                                                                info.action_space))
+        rule, self.signature = rule_for(cfg, env_info(cfg.env, cfg.env_kwargs))
         if self.signature != body.get("signature"):
             raise UserError(f"this shard builds model {self.signature} but the head has "
                             f"{body.get('signature')}: are both running the same version?")
-        rule: Rule = load(algo.rule)(model, cfg, info)
         lo, hi = int(body["lo"]), int(body["hi"])
         rule.own(lo, hi)
         require(welcome, {"params": (hi - lo,), **{k: (hi - lo,) for k in welcome.tensors
@@ -513,7 +492,7 @@ def run_shard(opts: ShardOptions) -> int:
     address = opts.connect
     if opts.join:
         address, _ = await_learner(opts.join, JOIN_TIMEOUT_S,
-                                   lambda text: _say(f"shard {opts.index}: {text}"))
+                                   lambda text: say(f"shard {opts.index}: {text}"))
     max_bytes = int(opts.max_message_mb * (1 << 20))
     keys = server_keys(opts.keys) if opts.keys else None
     ctx = zmq.Context()

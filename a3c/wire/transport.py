@@ -43,13 +43,14 @@ def is_loopback(address: str) -> bool:
     return host in ("localhost", "::1") or host.startswith("127.")
 
 
-def connect_address(bind: str) -> str:
-    """Where local workers reach a learner bound at ``bind``."""
+def connect_address(bind: str, wildcard: str | None = None) -> str:
+    """Where peers reach a socket bound at ``bind``: a wildcard host becomes ``wildcard``
+    (the address it is reached at from elsewhere), else this host's loopback."""
     if bind.startswith("ipc://"):
         return bind
     host, port = bind[6:].rsplit(":", 1)
     if host in ("*", "0.0.0.0", "[::]", "::"):
-        host = "127.0.0.1"
+        host = wildcard or "127.0.0.1"
     return f"tcp://{host}:{port}"
 
 

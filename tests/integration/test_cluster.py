@@ -152,16 +152,15 @@ def test_launch_ssh_starts_learns_gathers_logs_and_stops(tmp_path):
     assert "joined run" in (tmp_path / "gathered" / "gamma" / "gamma-worker-1.log").read_text()
 
 
-def test_launch_ssh_with_two_learner_shards_solves(tmp_path):
+def ssh_run(tmp_path: Path, flags: list[str], learner_flags: list[str]) -> tuple[str, Path, dict]:
+    """``launch_ssh.sh start`` on two fake hosts (2 workers) with ``flags``, then ``stop``
+    once the run is over: start's output, the run's folder on the learner's host, its summary."""
     hosts, env, script = fake_ssh(tmp_path)
     common = ["--hosts", "alpha,beta", "--python", sys.executable]
-    port = free_port()
-    out = subprocess.run([script, "start", *common, "--workers", "2", "--port", str(port),
-                          "--shards", "2", "--connect-host", "127.0.0.1", "--", *SOLVE,
-                          "--seed", "3"],
+    out = subprocess.run([script, "start", *common, "--workers", "2", *flags,
+                          "--connect-host", "127.0.0.1", "--", *SOLVE, *learner_flags],
                          env=env, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert out.returncode == 0, out.stdout + out.stderr
-    assert f"learner shard 1 on alpha:{port + 1}" in out.stdout
     run = hosts / "alpha" / "a3c-run"
     try:
         wait_for((run / "run" / "summary.json").is_file, 170, "the run to finish")
@@ -169,7 +168,13 @@ def test_launch_ssh_with_two_learner_shards_solves(tmp_path):
         stop = subprocess.run([script, "stop", *common], env=env, capture_output=True,
                               text=True, timeout=60, cwd=tmp_path)
     assert stop.returncode == 0, stop.stderr
-    s = json.loads((run / "run" / "summary.json").read_text())
+    return out.stdout, run, json.loads((run / "run" / "summary.json").read_text())
+
+
+def test_launch_ssh_with_two_learner_shards_solves(tmp_path):
+    port = free_port()
+    out, run, s = ssh_run(tmp_path, ["--port", str(port), "--shards", "2"], ["--seed", "3"])
+    assert f"learner shard 1 on alpha:{port + 1}" in out
     assert s["solved"] and s["rejected"] == {}, s
     shard = s["learner_shards"][1]
     assert shard["endpoint"] == f"tcp://127.0.0.1:{port + 1}" and shard["applied"] > 0, shard
@@ -179,22 +184,9 @@ def test_launch_ssh_with_two_learner_shards_solves(tmp_path):
 
 
 def test_launch_ssh_with_two_data_parallel_learners_solves(tmp_path):
-    hosts, env, script = fake_ssh(tmp_path)
-    common = ["--hosts", "alpha,beta", "--python", sys.executable]
-    port = free_port()
-    out = subprocess.run([script, "start", *common, "--workers", "2", "--port", str(port),
-                          "--learners", "2", "--connect-host", "127.0.0.1", "--", *SOLVE,
-                          "--algo", "ppo", "--seed", "3"],
-                         env=env, capture_output=True, text=True, timeout=120, cwd=tmp_path)
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert "learner rank 1 on alpha" in out.stdout
-    run = hosts / "alpha" / "a3c-run"
-    try:
-        wait_for((run / "run" / "summary.json").is_file, 170, "the run to finish")
-    finally:
-        subprocess.run([script, "stop", *common], env=env, capture_output=True, text=True,
-                       timeout=60, cwd=tmp_path)
-    s = json.loads((run / "run" / "summary.json").read_text())
+    out, run, s = ssh_run(tmp_path, ["--port", str(free_port()), "--learners", "2"],
+                          ["--algo", "ppo", "--seed", "3"])
+    assert "learner rank 1 on alpha" in out
     assert s["solved"] and s["learners"] == 2, s
     rank = (run / "logs" / "alpha-rank-1.log").read_text()
     assert f"the head says stop after {s['updates']} updates" in rank, rank

@@ -67,7 +67,7 @@ def test_a_whole_checkpoint_loads_into_a_rule_on_a_slice():
     shard = make_rule(lr=0.01)
     shard.own(5, 20)
     shard.load_state_dict(state)
-    assert shard.version == whole.version and shard.loaded is state
+    assert shard.version == whole.version and shard.loaded["optimizer"] is state["optimizer"]
     torch.testing.assert_close(shard.optimizer.square_avg, whole.optimizer.square_avg[5:20])
 
 
