@@ -8,11 +8,15 @@ algorithm, the seed, the budget; ``--lstm`` on the memory tasks), against stable
 setting left at SB3's default (one env, as ``PPO("MlpPolicy", "CartPole-v1")`` makes; on the
 memory tasks sb3-contrib's ``RecurrentPPO("MlpLstmPolicy", env)`` too, when installed).
 
-Reported per cell: the final evaluation over 20 episodes (ours: the run's final evaluation, as
-its summary has it; SB3: ``evaluate_policy``, its default deterministic actions), mean +/- std
-over the seeds, training env steps/s and training seconds (medians over the seeds). Per env:
-the best of ours against the best of SB3's, "met" when ours is at least SB3's evaluation and
-its training seconds at most 0.5x SB3's. ``--markdown`` prints that table as the README has it.
+Reported per cell: the final evaluation over 20 episodes in both modes, each side's trained
+policy evaluated as the other side evaluates by default: actions sampled (ours: the run's final
+evaluation, as its summary has it; SB3: ``evaluate_policy(deterministic=False)``) and greedy,
+the most likely action or a Gaussian's mean (ours: ``a3c eval --greedy`` on the run's final
+checkpoint; SB3: ``evaluate_policy``'s default); mean +/- std over the seeds, training env
+steps/s and training seconds (medians over the seeds). Per env and mode: the best of ours
+against the best of SB3's, "met" when ours is at least SB3's evaluation in the same mode and its
+training seconds at most 0.5x SB3's; the env is met when both modes are. ``--markdown`` prints
+that table as the README has it.
 
 SB3 keeps torch's default thread count (2 here), as a user would run it; ours one thread per
 process. Where SB3 would take more than 20 minutes a cell here (MuJoCo), use ``--seeds 1``
@@ -41,6 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchlib import ROOT, launch  # noqa: E402
 
 EVAL_EPISODES = 20
+MODES = ("greedy", "sampled")  # how a policy acts in the evaluation (SB3's default first)
 OURS_DISCRETE = ("a3c", "a2c", "ppo", "impala", "dqn")
 OURS_CONTINUOUS = ("a3c", "a2c", "ppo", "impala")
 OURS_MEMORY = ("a3c", "a2c", "ppo", "impala")
@@ -103,11 +108,14 @@ def sb3_child(algo: str, spec: str, seed: int, steps: int) -> None:
     model.learn(total_timesteps=steps)
     train_s = time.monotonic() - t0
     eval_env = Monitor(make_env(spec, training=False))
-    eval_env.reset(seed=seed + 10_000)
-    rewards, _ = evaluate_policy(model, eval_env, n_eval_episodes=EVAL_EPISODES,
-                                 return_episode_rewards=True)
-    print(json.dumps({"eval": float(np.mean(rewards)), "train_s": train_s,
-                      "sps": steps / max(train_s, 1e-9)}), flush=True)
+    evals = {}
+    for mode in MODES:
+        eval_env.reset(seed=seed + 10_000)
+        rewards, _ = evaluate_policy(model, eval_env, n_eval_episodes=EVAL_EPISODES,
+                                     deterministic=mode == "greedy", return_episode_rewards=True)
+        evals[mode] = float(np.mean(rewards))
+    print(json.dumps({**evals, "train_s": train_s, "sps": steps / max(train_s, 1e-9)}),
+          flush=True)
 
 
 def run_sb3(algo: str, e: Env, seed: int, steps: int) -> dict:
@@ -135,7 +143,15 @@ def run_ours(algo: str, e: Env, seed: int, steps: int, extra: list[str]) -> dict
     s = run.summary
     if s.get("eval_return_mean") is None:
         return {"error": f"no final evaluation ({s.get('stop_reason')})"}
-    return {"eval": float(s["eval_return_mean"]), "train_s": float(s["wall_s"]),
+    greedy = subprocess.run(
+        [sys.executable, "-m", "a3c.app.cli", "eval", "--checkpoint", str(run_dir), "--greedy",
+         "--episodes", str(EVAL_EPISODES), "--seed", str(seed + 10_000), "--json"],
+        capture_output=True, text=True, cwd=ROOT)
+    if greedy.returncode != 0:
+        return {"error": (greedy.stderr.strip().splitlines() or ["a3c eval failed"])[-1]}
+    return {"sampled": float(s["eval_return_mean"]),
+            "greedy": float(json.loads(greedy.stdout.splitlines()[-1])["mean"]),
+            "train_s": float(s["wall_s"]),
             "sps": s["env_steps"] / max(float(s["wall_s"]), 1e-9), "run_dir": str(run_dir)}
 
 
@@ -149,8 +165,8 @@ class Cell:
     def ok(self) -> list[dict]:
         return [r for r in self.results if "error" not in r]
 
-    def mean_std(self) -> tuple[float, float]:
-        evals = [r["eval"] for r in self.ok()]
+    def mean_std(self, mode: str) -> tuple[float, float]:
+        evals = [r[mode] for r in self.ok()]
         if not evals:
             return math.nan, math.nan
         return statistics.fmean(evals), statistics.pstdev(evals)
@@ -160,45 +176,56 @@ class Cell:
         return statistics.median(values) if values else math.nan
 
     def line(self) -> str:
-        m, s = self.mean_std()
         errors = [r["error"] for r in self.results if "error" in r]
         name = f"{'ours' if self.who == 'ours' else 'SB3'} {self.algo}"
-        return (f"{self.env:<26}{name:<18}{m:>9.2f} +/- {s:<8.2f}{self.median('sps'):>9,.0f}"
+        evals = "".join(f"{m:>9.2f} +/- {s:<8.2f}"
+                        for m, s in (self.mean_std(mode) for mode in MODES))
+        return (f"{self.env:<26}{name:<18}{evals}{self.median('sps'):>9,.0f}"
                 f"{self.median('train_s'):>9.1f}"
                 + (f"   {len(errors)} failed: {errors[-1]}" if errors else ""))
 
 
-def best(cells: list[Cell]) -> Cell | None:
+def best(cells: list[Cell], mode: str) -> Cell | None:
     scored = [c for c in cells if c.ok()]
-    return max(scored, key=lambda c: c.mean_std()[0]) if scored else None
+    return max(scored, key=lambda c: c.mean_std(mode)[0]) if scored else None
 
 
 def verdicts(cells: list[Cell], envs: list[Env], quick: bool) -> list[dict]:
+    """Per env, per mode: the best of ours against the best of SB3's in that mode."""
     out = []
     for e in envs:
-        ours = best([c for c in cells if c.env == e.env and c.who == "ours"])
-        sb3 = best([c for c in cells if c.env == e.env and c.who == "sb3"])
-        if ours is None or sb3 is None:
-            continue
-        om, osd = ours.mean_std()
-        sm, ssd = sb3.mean_std()
-        ratio = ours.median("train_s") / sb3.median("train_s")
-        out.append({"env": e.env, "steps": e.steps // 2 if quick else e.steps,
-                    "ours": ours.algo, "ours_eval": om, "ours_std": osd,
-                    "sb3": sb3.algo, "sb3_eval": sm, "sb3_std": ssd,
-                    "wall_ratio": ratio, "met": om >= sm and ratio <= 0.5,
-                    "seeds": len(ours.ok())})
+        row: dict = {"env": e.env, "steps": e.steps // 2 if quick else e.steps}
+        for mode in MODES:
+            ours = best([c for c in cells if c.env == e.env and c.who == "ours"], mode)
+            sb3 = best([c for c in cells if c.env == e.env and c.who == "sb3"], mode)
+            if ours is None or sb3 is None:
+                break
+            om, osd = ours.mean_std(mode)
+            sm, ssd = sb3.mean_std(mode)
+            ratio = ours.median("train_s") / sb3.median("train_s")
+            row[mode] = {"ours": ours.algo, "ours_eval": om, "ours_std": osd,
+                         "sb3": sb3.algo, "sb3_eval": sm, "sb3_std": ssd,
+                         "wall_ratio": ratio, "met": om >= sm and ratio <= 0.5,
+                         "seeds": len(ours.ok())}
+        else:
+            row["met"] = all(row[mode]["met"] for mode in MODES)
+            out.append(row)
     return out
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| env | env steps | ours (best, defaults) | SB3 defaults (best) | "
-             "our wall-clock / SB3's | met |", "|---|---:|---|---|---:|---|"]
+    lines = ["| env | env steps | ours (best, defaults): greedy; sampled | SB3 defaults (best): "
+             "greedy; sampled | our training time / SB3's | met: greedy; sampled |",
+             "|---|---:|---|---|---:|---|"]
     for r in rows:
-        lines.append(f"| {r['env']} | {r['steps']:,} | {r['ours']} {r['ours_eval']:.1f} +/- "
-                     f"{r['ours_std']:.1f} | {r['sb3']} {r['sb3_eval']:.1f} +/- "
-                     f"{r['sb3_std']:.1f} | {r['wall_ratio']:.2f}x | "
-                     f"{'yes' if r['met'] else 'no'} |")
+        g, s = r["greedy"], r["sampled"]
+        ratios = sorted({f"{g['wall_ratio']:.2f}x", f"{s['wall_ratio']:.2f}x"})
+        lines.append(
+            f"| {r['env']} | {r['steps']:,} | {g['ours']} {g['ours_eval']:.1f} +/- "
+            f"{g['ours_std']:.1f}; {s['ours']} {s['ours_eval']:.1f} +/- {s['ours_std']:.1f} | "
+            f"{g['sb3']} {g['sb3_eval']:.1f} +/- {g['sb3_std']:.1f}; {s['sb3']} "
+            f"{s['sb3_eval']:.1f} +/- {s['sb3_std']:.1f} | {', '.join(ratios)} | "
+            f"{'yes' if g['met'] else 'no'}; {'yes' if s['met'] else 'no'} |")
     return "\n".join(lines)
 
 
@@ -229,8 +256,8 @@ def main() -> None:
     sb3 = [] if a.sb3 == "none" else [x for x in a.sb3.split(",") if x]
     envs = [by_id[n] for n in names]
     cells: list[Cell] = []
-    print(f"{'env':<26}{'algorithm':<18}{'evaluation (seeds)':>20}{'steps/s':>9}"
-          f"{'train s':>9}", flush=True)
+    print(f"{'env':<26}{'algorithm':<18}{'greedy (seeds)':>20}{'sampled (seeds)':>20}"
+          f"{'steps/s':>9}{'train s':>9}", flush=True)
     for e in envs:
         steps = e.steps // 2 if a.quick else e.steps
         plan = [("ours", x) for x in e.ours if x in ours] + \
@@ -247,13 +274,17 @@ def main() -> None:
                     [{"env": c.env, "who": c.who, "algo": c.algo, "results": c.results}
                      for c in cells], indent=1))
     rows = verdicts(cells, envs, a.quick)
-    print("\nper env, the best of ours against the best of SB3's (ratio: our training "
-          "seconds / SB3's; met: evaluation at least SB3's in at most 0.5x its time):")
+    print("\nper env and evaluation mode, the best of ours against the best of SB3's (ratio: "
+          "our training seconds / SB3's; met: evaluation at least SB3's in at most 0.5x its "
+          "time):")
     for r in rows:
-        print(f"  {r['env']:<26} ours {r['ours']} {r['ours_eval']:.2f}, SB3 {r['sb3']} "
-              f"{r['sb3_eval']:.2f}, {r['wall_ratio']:.2f}x: {'met' if r['met'] else 'not met'}")
+        for mode in MODES:
+            v = r[mode]
+            print(f"  {r['env']:<26} {mode:<8} ours {v['ours']} {v['ours_eval']:.2f}, SB3 "
+                  f"{v['sb3']} {v['sb3_eval']:.2f}, {v['wall_ratio']:.2f}x: "
+                  f"{'met' if v['met'] else 'not met'}")
     if rows:
-        print(f"  met on {sum(r['met'] for r in rows)} of {len(rows)} envs")
+        print(f"  met on {sum(r['met'] for r in rows)} of {len(rows)} envs (in both modes)")
     if a.markdown and rows:
         print("\n" + markdown(rows))
 

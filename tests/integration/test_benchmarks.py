@@ -81,26 +81,37 @@ def test_bench_cartpole_draws_every_candidate_and_seed_as_the_stop_rule_sees_it(
     assert drawn[2][2] == [1.0, 2.0]
 
 
-def test_bench_suite_judges_the_best_of_each_side_and_counts_failed_seeds_out():
-    """The README's table: per env the best of ours against the best of SB3's, met only at
-    SB3's evaluation or above in at most half its training time; a failed seed is no zero."""
+def test_bench_suite_judges_the_best_of_each_side_in_each_mode_and_counts_failed_seeds_out():
+    """The README's table: per env and evaluation mode (greedy, sampled) the best of ours
+    against the best of SB3's in that mode, met only at SB3's evaluation or above in at most
+    half its training time; the env is met when both modes are; a failed seed is no zero."""
     bench = script("bench_suite")
     cartpole = next(e for e in bench.SUITE if e.env == "CartPole-v1")
-    ok = [{"eval": 500.0, "train_s": 30.0, "sps": 3000.0}, {"eval": 480.0, "train_s": 40.0,
-                                                           "sps": 3000.0}]
-    cells = [bench.Cell("CartPole-v1", "ours", "ppo", [*ok, {"error": "x"}]),
-             bench.Cell("CartPole-v1", "ours", "a3c", [{"eval": 300.0, "train_s": 5.0,
-                                                         "sps": 20000.0}]),
-             bench.Cell("CartPole-v1", "sb3", "ppo", [{"eval": 490.0, "train_s": 100.0,
-                                                        "sps": 1000.0}]),
+
+    def r(greedy: float, sampled: float, train_s: float) -> dict:
+        return {"greedy": greedy, "sampled": sampled, "train_s": train_s, "sps": 1000.0}
+
+    cells = [bench.Cell("CartPole-v1", "ours", "ppo", [r(500, 500, 30), r(480, 480, 40),
+                                                        {"error": "x"}]),
+             bench.Cell("CartPole-v1", "ours", "a3c", [r(495, 300, 5)]),
+             bench.Cell("CartPole-v1", "sb3", "ppo", [r(490, 470, 100)]),
              bench.Cell("CartPole-v1", "sb3", "a2c", [{"error": "diverged"}])]
     (row,) = bench.verdicts(cells, [cartpole], quick=True)
-    assert row["ours"] == "ppo" and row["ours_eval"] == 490.0 and row["seeds"] == 2
-    assert row["sb3"] == "ppo" and row["wall_ratio"] == 0.35 and row["met"]
+    g, s = row["greedy"], row["sampled"]
+    # greedy: a3c's 495 is the best of ours; sampled: ppo's mean of its two good seeds
+    assert g["ours"] == "a3c" and g["ours_eval"] == 495.0 and g["wall_ratio"] == 0.05
+    assert s["ours"] == "ppo" and s["ours_eval"] == 490.0 and s["seeds"] == 2
+    assert g["sb3_eval"] == 490.0 and s["sb3_eval"] == 470.0 and s["wall_ratio"] == 0.35
+    assert g["met"] and s["met"] and row["met"]
     assert row["steps"] == cartpole.steps // 2  # --quick halves the budget
-    assert "| ppo 490.0 +/- 10.0 | ppo 490.0 +/- 0.0 | 0.35x | yes |" in bench.markdown([row])
-    cells[2].results[0]["train_s"] = 60.0  # ours in more than half SB3's time: not met
-    assert not bench.verdicts(cells, [cartpole], quick=False)[0]["met"]
+    assert ("| a3c 495.0 +/- 0.0; ppo 490.0 +/- 10.0 | ppo 490.0 +/- 0.0; ppo 470.0 +/- 0.0 "
+            "| 0.05x, 0.35x | yes; yes |") in bench.markdown([row])
+    cells[2].results[0]["sampled"] = 495.0  # SB3 better when sampled: that mode not met
+    row = bench.verdicts(cells, [cartpole], quick=False)[0]
+    assert row["greedy"]["met"] and not row["sampled"]["met"] and not row["met"]
+    cells[2].results[0].update(sampled=470.0, train_s=60.0)  # ppo in over half SB3's time
+    row = bench.verdicts(cells, [cartpole], quick=False)[0]
+    assert row["greedy"]["met"] and not row["sampled"]["met"]
     assert "1 failed: x" in cells[0].line()
     # every env of the suite is one our algorithms and SB3's accept
     assert all(e.ours and e.sb3 for e in bench.SUITE)
