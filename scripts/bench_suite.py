@@ -143,14 +143,19 @@ def run_ours(algo: str, e: Env, seed: int, steps: int, extra: list[str]) -> dict
     s = run.summary
     if s.get("eval_return_mean") is None:
         return {"error": f"no final evaluation ({s.get('stop_reason')})"}
-    greedy = subprocess.run(
-        [sys.executable, "-m", "a3c.app.cli", "eval", "--checkpoint", str(run_dir), "--greedy",
-         "--episodes", str(EVAL_EPISODES), "--seed", str(seed + 10_000), "--json"],
-        capture_output=True, text=True, cwd=ROOT)
-    if greedy.returncode != 0:
-        return {"error": (greedy.stderr.strip().splitlines() or ["a3c eval failed"])[-1]}
-    return {"sampled": float(s["eval_return_mean"]),
-            "greedy": float(json.loads(greedy.stdout.splitlines()[-1])["mean"]),
+    # a failed greedy evaluation is a failed seed, not the end of the suite
+    cmd = [sys.executable, "-m", "a3c.app.cli", "eval", "--checkpoint", str(run_dir), "--greedy",
+           "--episodes", str(EVAL_EPISODES), "--seed", str(seed + 10_000), "--json"]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=3600)
+    except subprocess.TimeoutExpired:
+        return {"error": "a3c eval --greedy timed out"}
+    try:
+        greedy = float(json.loads(proc.stdout.splitlines()[-1])["mean"])
+    except (IndexError, KeyError, ValueError):
+        return {"error": "a3c eval --greedy: "
+                + (proc.stderr.strip().splitlines() or ["no result"])[-1]}
+    return {"sampled": float(s["eval_return_mean"]), "greedy": greedy,
             "train_s": float(s["wall_s"]),
             "sps": s["env_steps"] / max(float(s["wall_s"]), 1e-9), "run_dir": str(run_dir)}
 
