@@ -198,15 +198,19 @@ def env_info(spec: str, env_kwargs: dict[str, Any] | None = None) -> EnvInfo:
         env.close()
 
 
-def observes_images(spec: str, env_kwargs: dict[str, Any] | None = None) -> bool:
-    """Whether ``spec``'s observations are, or hold, [C, H, W] images (what the model encodes
-    with a CNN): a pixel family's are; any other env is built once to see (never stepped)."""
+def env_kinds(spec: str, env_kwargs: dict[str, Any] | None = None) -> tuple[str, str]:
+    """What ``spec``'s model and policy are: ``image`` where its observations are, or hold,
+    [C, H, W] images (a CNN encodes them), else ``vector``; and ``continuous`` where its actions
+    are a Box (a Gaussian policy), else ``discrete``. A pixel family's are images and discrete
+    actions; any other env is built once to see (never stepped)."""
     if family_for(spec).pixel:
-        return True
-    space = env_info(spec, env_kwargs).observation_space
-    if isinstance(space, PackedBox):
-        return any(leaf.kind == "image" for leaf in space.leaves)
-    return isinstance(space, gym.spaces.Box) and len(space.shape) == 3
+        return "image", "discrete"
+    info = env_info(spec, env_kwargs)
+    space = info.observation_space
+    images = any(leaf.kind == "image" for leaf in space.leaves) if isinstance(space, PackedBox) \
+        else isinstance(space, gym.spaces.Box) and len(space.shape) == 3
+    return ("image" if images else "vector",
+            "continuous" if isinstance(info.action_space, gym.spaces.Box) else "discrete")
 
 
 def reward_range(spec: str, env: gym.Env, env_kwargs: dict[str, Any] | None = None

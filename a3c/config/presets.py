@@ -29,10 +29,12 @@ from envs import FAMILIES, check_spec, family
 FOLDER = Path(__file__).with_name("presets")
 MEASURED = "defaults"  # the entry holding the algorithm's measured defaults
 # entries over `defaults` for one kind of model: ``defaults/vector`` (an MLP on vector
-# observations), ``defaults/image`` (a CNN, no LSTM), ``defaults/recurrent`` (--lstm);
-# beneath presets, files and flags
+# observations), ``defaults/image`` (a CNN, no LSTM), ``defaults/recurrent`` (--lstm); over
+# those, one for the kind of actions: ``defaults/discrete``, ``defaults/continuous`` (a Box);
+# all beneath presets, files and flags
 KINDS = ("vector", "image", "recurrent")
-KINDED = tuple(f"{MEASURED}/{k}" for k in KINDS)
+ACTION_KINDS = ("discrete", "continuous")
+KINDED = tuple(f"{MEASURED}/{k}" for k in KINDS + ACTION_KINDS)
 PIXEL = "pixel"  # the entry beneath the families whose records say ``pixel``
 PAPER = "a3c-paper"
 
@@ -98,17 +100,25 @@ def defaults_for(algo: str, name: str) -> tuple[dict[str, Any], str]:
     return (_copy(values), f"defaults {algo}") if values else ({}, "")
 
 
-def kind_defaults_for(algo: str, name: str, kind: Callable[[], str | None]
-                      ) -> tuple[dict[str, Any], str]:
-    """The measured defaults of ``algo`` for the run's kind of model (over ``defaults_for``'s)
-    and their label, e.g. ``defaults ppo/vector``; none under ``--defaults a3c-paper``.
-    ``kind()`` (it may build the env) is asked only when ``algo`` has such entries."""
+def kind_defaults_for(algo: str, name: str, model: Callable[[], str | None],
+                      actions: Callable[[], str | None]) -> list[tuple[dict[str, Any], str]]:
+    """The measured defaults of ``algo`` for the run's kind of model, then for its kind of
+    actions (each over the one before, all over ``defaults_for``'s), each with its label, e.g.
+    ``defaults ppo/vector``, ``defaults ppo/continuous``; none under ``--defaults a3c-paper``.
+    ``model()`` and ``actions()`` (either may build the env) are asked only where ``algo`` has
+    entries of that axis."""
     table = entries(algorithm(algo).name)
-    if name == PAPER or not any(k in table for k in KINDED):
-        return {}, ""
-    which = kind()
-    values = table.get(f"{MEASURED}/{which}", {}) if which else {}
-    return (_copy(values), f"defaults {algo}/{which}") if values else ({}, "")
+    if name == PAPER:
+        return []
+    out = []
+    for kinds, which in ((KINDS, model), (ACTION_KINDS, actions)):
+        if not any(f"{MEASURED}/{k}" in table for k in kinds):
+            continue
+        kind = which()
+        values = table.get(f"{MEASURED}/{kind}", {}) if kind else {}
+        if values:
+            out.append((_copy(values), f"defaults {algo}/{kind}"))
+    return out
 
 
 def preset_for(env: str, algo: str) -> tuple[dict[str, Any], str]:

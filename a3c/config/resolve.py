@@ -1,7 +1,8 @@
 """A run's configuration from its layers, with where each value came from.
 
 defaults (the dataclasses', then the algorithm's measured ones or a named profile, by
-``--defaults``, then the measured ones for the run's kind of model: ``model_kind``) < preset
+``--defaults``, then the measured ones for the run's kind of model, ``model_kind``, and of
+actions, ``action_kind``) < preset
 for (--env, --algo) (or, resuming, the run's own config.yaml) < the
 ``--config`` file < flags. ``a3c config`` prints the result; ``launch`` and ``a3c learner``
 run it. A dict setting (``env_kwargs``) merges key by key across the layers (a flag's
@@ -38,7 +39,7 @@ from a3c.config.settings import (
     train_config,
 )
 from a3c.errors import UserError
-from envs import observes_images
+from envs import env_kinds
 
 DEFAULT = "default"
 FLAG = "flag"
@@ -114,11 +115,12 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
     layers += [(f"--config {file_label}", file), (FLAG, flags)]
     values, sources = _merge(layers)
     if not given.get("resume"):
-        # the defaults of the run's kind of model, decided on every other layer, sit on the
-        # measured defaults (a3c.config.presets.kind_defaults_for)
-        kind = kind_defaults_for(algo, named, lambda: model_kind(values))
-        if kind[1]:
-            values, sources = _merge([layers[0], kind[::-1], *layers[1:]])
+        # the defaults of the run's kind of model and of actions, decided on every other
+        # layer, sit on the measured defaults (a3c.config.presets.kind_defaults_for)
+        kinds = kind_defaults_for(algo, named, lambda: model_kind(values),
+                                  lambda: action_kind(values))
+        if kinds:
+            values, sources = _merge([layers[0], *(k[::-1] for k in kinds), *layers[1:]])
     cfg = train_config({k: v for k, v in values.items() if k in SETTINGS})
     _check_groups(cfg.algo, given, sources)
 
@@ -158,18 +160,34 @@ def model_kind(values: Mapping[str, Any]) -> str | None:
     learner's to report, as without kinds)."""
     if coerce(SETTINGS["lstm"], values.get("lstm", SETTINGS["lstm"].default)):
         return "recurrent"
+    kinds = _env_kinds(values)
+    return kinds[0] if kinds else None
+
+
+def action_kind(values: Mapping[str, Any]) -> str | None:
+    """The kind of actions of the env the merged raw ``values`` name
+    (a3c.config.presets.ACTION_KINDS): ``continuous`` for a Box, else ``discrete``; None when
+    the env cannot be looked at here."""
+    kinds = _env_kinds(values)
+    return kinds[1] if kinds else None
+
+
+def _env_kinds(values: Mapping[str, Any]) -> tuple[str, str] | None:
+    """envs.env_kinds of the env ``values`` name, once per env and kwargs in a process (launch
+    resolves twice, its help then the run, and asks both kinds: one build); None when it
+    raises (any failure of a user's env: no kind, no guess)."""
     try:
         kwargs = coerce(SETTINGS["env_kwargs"], values.get("env_kwargs") or {})
         spec = str(values.get("env", TrainConfig.env))
         key = (spec, repr(sorted(kwargs.items())))
-        if key not in _IMAGES:  # launch resolves twice (its help, then the run): one build
-            _IMAGES[key] = observes_images(spec, kwargs)
+        if key not in _KINDS:
+            _KINDS[key] = env_kinds(spec, kwargs)
     except Exception:  # noqa: BLE001 - any failure of a user's env: no kind, no guess
         return None
-    return "image" if _IMAGES[key] else "vector"
+    return _KINDS[key]
 
 
-_IMAGES: dict[tuple[str, str], bool] = {}  # (env, its kwargs) -> observes images
+_KINDS: dict[tuple[str, str], tuple[str, str]] = {}  # (env, its kwargs) -> envs.env_kinds
 
 
 def _defaults_named(given: Mapping[str, Any]) -> str:
@@ -248,7 +266,8 @@ def describe(r: Resolved) -> str:
         rows.append((title, names))
     width = max(len(n) for n in SETTINGS) + 2
     base = (f"the run's config.yaml ({r.learner.resume})" if r.learner.resume
-            else f"defaults < --defaults {r.cfg.defaults} (< its kind of model) < preset")
+            else f"defaults < --defaults {r.cfg.defaults} (< its kinds of model and actions) "
+            "< preset")
     lines = [f"# {r.cfg.algo} on {r.cfg.env}: {base} < --config < flags"]
     for title, names in rows:
         lines.append(f"{title}:")

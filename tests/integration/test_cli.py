@@ -122,6 +122,33 @@ def test_the_defaults_of_a_kind_of_model_sit_between_the_defaults_and_the_preset
     assert "before each payload (default: 32)" in text
 
 
+def test_the_defaults_of_a_kind_of_actions_sit_over_the_kind_of_model(capsys):
+    """PPO's defaults for Box actions apply to an env whose actions are a Box, over the
+    vector kind's (both labelled), never to a discrete env, never over a preset's own, and not
+    under --defaults a3c-paper; --help shows them for the env it names."""
+    name = "entropy_coef"
+    value = entries("ppo")["defaults/continuous"][name]
+    r = resolved(parse("--algo", "ppo", "--env", "Pendulum-v1", "--no-preset"))
+    assert r.sources[name] == "defaults ppo/continuous"
+    assert r.sources["epochs"] == "defaults ppo/vector"  # the model's kind beneath it
+    assert getattr(r.cfg.ac, name) == value != SETTINGS[name].default
+    r = resolved(parse("--algo", "ppo", "--env", "LunarLander-v3"))
+    assert r.sources[name] != "defaults ppo/continuous"
+    assert getattr(r.cfg.ac, name) == SETTINGS[name].default
+    r = resolved(parse("--algo", "ppo", "--env", "Pendulum-v1", "--no-preset",
+                       "--defaults", "a3c-paper"))
+    assert r.sources[name] == "defaults a3c-paper"
+    r = resolved(parse("--algo", "ppo", "--env", "Pendulum-v1", "--no-preset",
+                       "--entropy-coef", "0.02"))
+    assert getattr(r.cfg.ac, name) == 0.02 and r.sources[name] == "flag"
+    text = " ".join(launch_help(capsys, "--algo", "ppo", "--no-preset", "--env",
+                                "Pendulum-v1").split())
+    assert f"entropy bonus coefficient (default: {value})" in text
+    text = " ".join(launch_help(capsys, "--algo", "ppo", "--no-preset", "--env",
+                                "LunarLander-v3").split())
+    assert f"entropy bonus coefficient (default: {SETTINGS[name].default})" in text
+
+
 def test_env_kwargs_merge_key_by_key_across_the_layers(tmp_path):
     """A flag's env kwargs add to a preset's rather than replace them (DQN's stacked frames
     survive a crop), a later layer's key wins, and the source names every layer it took."""

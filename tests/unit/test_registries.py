@@ -143,21 +143,24 @@ def test_a_preset_key_that_names_no_family_and_no_env_is_found(monkeypatch):
     assert unknown_keys("a3c") == ["CartPol-v1", "minatr"]
 
 
-def test_the_kind_of_model_is_decided_on_one_build_of_the_env_per_process(monkeypatch):
-    """launch resolves its settings twice (its help's defaults, then the run's); an env that
-    is slow to make (Mario: seconds) is built once to see whether it observes images."""
+def test_the_kinds_of_model_and_actions_are_decided_on_one_build_of_the_env_per_process(
+        monkeypatch):
+    """launch resolves its settings twice (its help's defaults, then the run's) and asks both
+    kinds; an env that is slow to make (Mario: seconds) is built once per env and kwargs."""
     from a3c.config import resolve as R
 
     calls: list[str] = []
 
     def counted(spec, kwargs):
         calls.append(spec)
-        return spec == "pixels"
+        return ("image", "discrete") if spec == "pixels" else ("vector", "continuous")
 
-    monkeypatch.setattr(R, "observes_images", counted)
-    monkeypatch.setattr(R, "_IMAGES", {})
+    monkeypatch.setattr(R, "env_kinds", counted)
+    monkeypatch.setattr(R, "_KINDS", {})
     assert R.model_kind({"env": "vec"}) == R.model_kind({"env": "vec"}) == "vector"
+    assert R.action_kind({"env": "vec"}) == "continuous"
     assert R.model_kind({"env": "pixels", "env_kwargs": {"a": 1}}) == "image"
+    assert R.action_kind({"env": "pixels", "env_kwargs": {"a": 1}}) == "discrete"
     assert R.model_kind({"env": "pixels", "env_kwargs": {"a": 2}}) == "image"
     assert R.model_kind({"env": "vec", "lstm": True}) == "recurrent"
     assert calls == ["vec", "pixels", "pixels"]  # once per env and kwargs

@@ -2,7 +2,8 @@
 #
 # Keys: `defaults` is the algorithm's measured defaults (--defaults measured), beneath every
 # preset, file and flag; `defaults/vector`, `defaults/image` and `defaults/recurrent` sit on
-# it for a run whose model is an MLP on vectors, a CNN without an LSTM, or has an LSTM. Every
+# it for a run whose model is an MLP on vectors, a CNN without an LSTM, or has an LSTM, and
+# `defaults/discrete` or `defaults/continuous` on those for its kind of actions. Every
 # other key is a preset for the env id it names, or for every env of the family it names (a3c
 # envs lists them; `pixel`: every family of 84x84 frames); an env's entry sits on its
 # family's, a family's on `pixel`, and all on the a3c-paper settings they were measured over.
@@ -29,6 +30,14 @@ defaults/vector:
   minibatches: 32
   epochs: 10
   shared_encoder: false
+
+# Box actions: no entropy bonus (SB3's and CleanRL's continuous PPO), over the model's kind.
+# Seed 1, no preset, greedy; sampled evaluation against entropy 0.01: LunarLanderContinuous-v3
+# 500k 214.9; 205.3 (209.7; 140.8), Pendulum-v1 150k -151.8; -152.6 (-143.7; -157.0), outside
+# the suite InvertedDoublePendulum-v5 200k 9,360; 9,343 (9,360; 8,526), Reacher-v5 200k -7.2;
+# -7.9 (-8.3; -9.1)
+defaults/continuous:
+  entropy_coef: 0.0
 
 # CleanRL's Atari settings on the CNN-LSTM: Mario 1-1 flag in 55% of 20 evaluation episodes after 60 min
 pixel:
