@@ -138,7 +138,7 @@ class A2CRule(A3CRule):
                     now: float | None = None) -> Outcome:
         if not self.barrier.due(live, time.monotonic() if now is None else now):
             return Outcome()
-        members = self.barrier.take(self.slot_of)
+        members = self.take(self.barrier)
         combine(self, list(members.values()))
         norm, _ = self.step(progress)
         self.version += 1

@@ -27,6 +27,8 @@ from a3c.wire.protocol import Message
 from envs import EnvInfo
 from learner.optim import make_optimizer, slice_state
 
+T = TypeVar("T")
+
 
 @dataclass
 class Outcome:
@@ -74,6 +76,16 @@ class Rule:
         # a worker's slot (the learner's roster sets it): synchronous rules combine their
         # members in slot order, so a seeded run sums in the same order every time
         self.slot_of: Callable[[bytes], int] = lambda worker: 0
+        # told a synchronous step's members, in slot order, before the step is taken (the
+        # learner merges their normalization statistics then, in that order: see take)
+        self.on_take: Callable[[list[bytes]], None] = lambda workers: None
+
+    def take(self, barrier: Barrier[T]) -> dict[bytes, T]:
+        """A due barrier's members in slot order, ``on_take`` told them first: what a step
+        combines is then summed in one order, whatever order the payloads came in."""
+        members = barrier.take(self.slot_of)
+        self.on_take(list(members))
+        return members
 
     def _optimizer(self, numel: int) -> Any:
         o = self.cfg.optim
@@ -225,8 +237,6 @@ def clip_grad_norm(grad: torch.Tensor, max_norm: float) -> float:
         grad.mul_(scale)
     return norm
 
-
-T = TypeVar("T")
 Batch = dict[str, np.ndarray]
 
 

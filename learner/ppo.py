@@ -52,7 +52,7 @@ class PPORule(RolloutRule):
     def _maybe_learn(self, live: set[bytes], progress: float, now: float) -> Outcome:
         if not self.barrier.due(live, now):
             return Outcome()
-        members = self.barrier.take(self.slot_of)
+        members = self.take(self.barrier)
         stats = self.learn(list(members.values()), progress)
         return Outcome(release=list(members), updates=1, staleness=[0] * len(members),
                        missed=len(live - members.keys()), stats=stats,

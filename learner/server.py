@@ -48,7 +48,7 @@ from learner.base import Outcome
 from learner.connections import ConnectionMonitor, HelloPacer
 from learner.dataparallel import RankLost
 from learner.evaluation import Evaluation, Evaluator
-from learner.normstats import NormStats
+from learner.normstats import Delta, NormStats
 from learner.reporting import Reporter
 from learner.roster import Roster, WorkerEntry
 from learner.run import LearnerRun
@@ -91,6 +91,12 @@ class LearnerServer:
         # that a seeded run's window (and where it stops) does not depend on arrival order
         self.synchronous = algo.synchronous(run.cfg)
         self.held: dict[bytes, tuple[str, list[Episode]]] = {}
+        # and its payloads' normalization statistics are merged as its step is taken, in slot
+        # order: a float64 merge in arrival order differs in the last bits run to run, and a
+        # seeded PPO run with --norm-reward then drifted apart after some 30k env steps
+        self.held_norms: dict[bytes, list[Delta]] = {}
+        if self.synchronous:
+            run.rule.on_take = self.merge_held_norms
         self.confirm_held: set[bytes] = set()  # played their confirmation share, wait for it
         self.pacer = HelloPacer(roster.max_workers)
         self.decoder = Decoder(max_bytes)
@@ -129,6 +135,7 @@ class LearnerServer:
                          "parameters is written; --resume continues it)")
                 self.stop.request("learner_lost")
         self.counters.train_wall_s = self.run.wall_s()
+        self.merge_held_norms(list(self.held_norms))
         self.book_held(list(self.held))
         assert self.stop.reason is not None
         return self.stop.reason
@@ -255,7 +262,10 @@ class LearnerServer:
         stats.steps = self.trust.steps(msg, stats)
         self.norms.check_counts(deltas, msg, stats)
         self.trust.episodes(stats, stats.steps, entry.backing)
-        self.norms.merge(deltas)
+        if self.synchronous:
+            self.held_norms.setdefault(identity, []).extend(deltas)
+        else:
+            self.norms.merge(deltas)
         self.record(entry, stats, book=not self.synchronous)
         if self.synchronous and stats.episodes:
             self.held.setdefault(identity, (entry.name, []))[1].extend(stats.episodes)
@@ -321,6 +331,8 @@ class LearnerServer:
             seq = self.waiting.pop(identity, None)
             if seq is not None:
                 self.replies[identity] = seq
+        if self.held_norms:  # a released payload the step did not use (a stale one)
+            self.merge_held_norms(outcome.release)
         if self.held:
             self.book_held(outcome.release)
         if outcome.updates:
@@ -328,6 +340,11 @@ class LearnerServer:
         if outcome.updates or outcome.release:
             self.stop.check(c.env_steps, self.run.wall_s())
             self.maybe_confirm()
+
+    def merge_held_norms(self, workers: list[bytes]) -> None:
+        """Merge the held normalization statistics of ``workers``, in slot order."""
+        for identity in sorted(workers, key=self.roster.slot_of):
+            self.norms.merge(self.held_norms.pop(identity, []))
 
     def book_held(self, workers: list[bytes]) -> None:
         """Book the held episodes of ``workers`` (a synchronous step's), in slot order."""
