@@ -24,15 +24,8 @@ from typing import Any, NoReturn
 from a3c.app.launcher import launch
 from a3c.app.ray_backend import launch_ray
 from a3c.config.algorithms import ALGORITHMS
-from a3c.config.presets import defaults_for, kind_defaults_for, preset_for
-from a3c.config.resolve import (
-    Resolved,
-    action_kind,
-    describe,
-    file_settings,
-    model_kind,
-    resolve,
-)
+from a3c.config.presets import defaults_for, preset_for
+from a3c.config.resolve import Resolved, describe, file_settings, kind_layers, resolve
 from a3c.config.schema import (
     DEFAULTS,
     GROUPS,
@@ -165,8 +158,7 @@ def add_train_settings(parser: argparse.ArgumentParser, argv: Sequence[str]) -> 
     # the kinds of model and actions as the flags and the preset make them (a file's
     # settings are not read)
     seen = {"env": env, **base, **preset, **({"lstm": True} if "--lstm" in argv else {})}
-    for values, _ in kind_defaults_for(record.name, named, lambda: model_kind(seen),
-                                       lambda: action_kind(seen)):
+    for values, _ in kind_layers(record.name, named, seen):
         base = {**base, **values}
     table = settings_of(TrainConfig).values()
     add_settings(parser, "training", [s for s in table if s.group is None], preset=preset,

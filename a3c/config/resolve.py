@@ -117,8 +117,7 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
     if not given.get("resume"):
         # the defaults of the run's kind of model and of actions, decided on every other
         # layer, sit on the measured defaults (a3c.config.presets.kind_defaults_for)
-        kinds = kind_defaults_for(algo, named, lambda: model_kind(values),
-                                  lambda: action_kind(values))
+        kinds = kind_layers(algo, named, values)
         if kinds:
             values, sources = _merge([layers[0], *(k[::-1] for k in kinds), *layers[1:]])
     cfg = train_config({k: v for k, v in values.items() if k in SETTINGS})
@@ -151,6 +150,14 @@ def _merge(layers: list[tuple[str, Mapping[str, Any]]]) -> tuple[dict[str, Any],
                 source = f"{sources[name]} < {label}"
             values[name], sources[name] = raw, source
     return values, sources
+
+
+def kind_layers(algo: str, named: str, values: Mapping[str, Any]
+                ) -> list[tuple[dict[str, Any], str]]:
+    """The measured defaults (and labels) of ``algo`` under ``--defaults named`` for the kinds
+    of model and of actions the merged raw ``values`` make (presets.kind_defaults_for)."""
+    return kind_defaults_for(algo, named, lambda: model_kind(values),
+                             lambda: action_kind(values))
 
 
 def model_kind(values: Mapping[str, Any]) -> str | None:
