@@ -41,23 +41,28 @@ def run(tmp_path: Path, *args: str, timeout: float = 240) -> dict:
 
 
 def test_a3c_learns_minatar_breakout(tmp_path):
-    """A3C with the preset reaches a training mean of 8 within 1.5M env steps in at least one
-    of three seeded runs. One run in about six stays on a plateau near 6 (episodes of ~74
-    steps, entropy ~0.4) for all of its budget: 2 of 12 runs of seed 1 on 2026-12-18 (one of
-    them still at 6.75 after 2.5M steps), where the other ten reached 8 after 150k-720k steps;
-    two workers interleave differently in each run, so a seed does not repeat. A2C (bit-
-    identical per seed) with seed 1 sits on the same plateau (5.5 at 1.5M). Three tries fail
-    together about once in 200 runs of a correct preset; a broken one fails all three."""
+    """A3C with the preset reaches a training mean of 8, confirmed by an evaluation, within 1.5M
+    env steps in at least one of three seeded runs. One run in about six stays on a plateau near
+    6 (episodes of ~74 steps, entropy ~0.4) for all of its budget: 2 of 12 runs of seed 1 on
+    2026-12-18 (one of them still at 6.75 after 2.5M steps), where the other ten reached 8 after
+    150k-720k steps; two workers interleave differently in each run, so a seed does not repeat.
+    A2C (bit-identical per seed) with seed 1 sits on the same plateau (5.5 at 1.5M). Three
+    tries fail together about once in 200 runs of a correct preset; a broken one fails all three."""
     need("minatar")
     tries = []
     for seed in (1, 2, 3):
         s = run(tmp_path / f"seed{seed}", "--env", "MinAtar/Breakout-v1", "--seed", str(seed),
                 "--target-return", "8", "--total-steps", "1500000", "--eval-episodes", "10")
         assert s["eval_episodes"] == 10
-        tries.append((seed, s["solved"], s["return_window"], s["env_steps"]))
+        checks = s["confirmations"]
+        tries.append((seed, s["solved"], checks[-1] if checks else None, s["env_steps"]))
         if s["solved"]:
             break
-    assert tries[-1][1] and tries[-1][2] >= 8, tries
+    # the window that crossed 8 and the evaluation of those parameters that confirmed it; the
+    # window at the stop may be a little lower, as episodes go on being booked while the
+    # confirmation runs (7.9 once, in CI on 2026-12-24)
+    assert tries[-1][1] and tries[-1][2]["window"] >= 8 and tries[-1][2]["passed"], tries
+    assert tries[-1][2]["eval_mean"] >= 8, tries
 
 
 # The pixel actor-critic preset's settings, spelled out for the tests' own envs (a custom env
