@@ -13,7 +13,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -201,6 +201,17 @@ def need(module: str) -> None:
     """Skip the test when an optional family's package is not installed."""
     if importlib.util.find_spec(module) is None:
         pytest.skip(f"{module} is not installed (pip install -e '.[all]' installs every family)")
+
+
+def first_solved(seeds: Sequence[int], run: Callable[[int], dict]) -> list[dict]:
+    """The summaries of ``run(seed)`` for each seed in turn, up to the first solved run: an
+    asynchronous run does not repeat per seed, so a learning test of one may try a few."""
+    tries = []
+    for seed in seeds:
+        tries.append(run(seed))
+        if tries[-1]["solved"]:
+            break
+    return tries
 
 
 def load_rule_class(algo: str) -> Any:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import cli, free_port
+from tests.helpers import cli, first_solved, free_port
 
 pytestmark = pytest.mark.slow
 
@@ -84,14 +84,9 @@ def test_pendulum_continuous_torque_reaches_minus_250(tmp_path, algo, budget):
     steps and seven confirmations evaluated -262 to -491, unsolved in 1.5M, where the CI run
     before solved it in 25 s (seeds 1-3 measured: 600k-740k). A broken learner fails all
     three."""
-    tries = []
-    for seed in (5, 6, 7):
-        s = launch(tmp_path / f"seed{seed}", "--env", "Pendulum-v1", "--algo", algo,
-                   "--seed", str(seed), "--target-return", "-250", "--total-steps",
-                   str(budget), "--eval-episodes", "10")
-        tries.append(s)
-        if s["solved"]:
-            break
+    tries = first_solved((5, 6, 7), lambda seed: launch(
+        tmp_path / f"seed{seed}", "--env", "Pendulum-v1", "--algo", algo, "--seed", str(seed),
+        "--target-return", "-250", "--total-steps", str(budget), "--eval-episodes", "10"))
     s = tries[-1]
     assert s["solved"] and s["confirmations"][-1]["window"] >= -250, tries
     assert s["env_steps"] <= budget + 40_000

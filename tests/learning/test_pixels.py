@@ -9,21 +9,15 @@ completes, logs, checkpoints and rejects nothing on the wire.
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
 from a3c import load_policy
-from tests.helpers import cli, free_port
+from tests.helpers import cli, first_solved, free_port, need
 
 pytestmark = pytest.mark.slow
-
-
-def need(module: str) -> None:
-    if importlib.util.find_spec(module) is None:
-        pytest.skip(f"{module} is not installed (pip install -e '.[all]' installs every family)")
 
 
 def run(tmp_path: Path, *args: str, timeout: float = 240) -> dict:
@@ -49,15 +43,15 @@ def test_a3c_learns_minatar_breakout(tmp_path):
     A2C (bit-identical per seed) with seed 1 sits on the same plateau (5.5 at 1.5M). Three
     tries fail together about once in 200 runs of a correct preset; a broken one fails all three."""
     need("minatar")
-    tries = []
-    for seed in (1, 2, 3):
+
+    def one(seed: int) -> dict:
         s = run(tmp_path / f"seed{seed}", "--env", "MinAtar/Breakout-v1", "--seed", str(seed),
                 "--target-return", "8", "--total-steps", "1500000", "--eval-episodes", "10")
         assert s["eval_episodes"] == 10
-        checks = s["confirmations"]
-        tries.append((seed, s["solved"], checks[-1] if checks else None, s["env_steps"]))
-        if s["solved"]:
-            break
+        return s
+
+    tries = [(seed, s["solved"], s["confirmations"][-1] if s["confirmations"] else None,
+              s["env_steps"]) for seed, s in enumerate(first_solved((1, 2, 3), one), start=1)]
     # the window that crossed 8 and the evaluation of those parameters that confirmed it; the
     # window at the stop may be a little lower, as episodes go on being booked while the
     # confirmation runs (7.9 once, in CI on 2026-12-24)
