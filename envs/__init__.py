@@ -53,7 +53,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 from gymnasium.vector import AutoresetMode
@@ -67,6 +67,7 @@ from envs.spaces import (
     PackObservations,
     has_action_masks,
     has_mask,
+    has_vectors,
     packed,
 )
 from envs.wrappers import EnvFault, EnvGuard
@@ -198,19 +199,29 @@ def env_info(spec: str, env_kwargs: dict[str, Any] | None = None) -> EnvInfo:
         env.close()
 
 
-def env_kinds(spec: str, env_kwargs: dict[str, Any] | None = None) -> tuple[str, str]:
+class EnvKinds(NamedTuple):
+    """What an env's model and policy are (``env_kinds``)."""
+
+    model: str  # image where the observations are, or hold, [C, H, W] images, else vector
+    actions: str  # continuous for a Box, else discrete
+    vectors: bool  # the observations hold vector entries (what --norm-obs normalizes)
+
+
+def env_kinds(spec: str, env_kwargs: dict[str, Any] | None = None) -> EnvKinds:
     """What ``spec``'s model and policy are: ``image`` where its observations are, or hold,
-    [C, H, W] images (a CNN encodes them), else ``vector``; and ``continuous`` where its actions
-    are a Box (a Gaussian policy), else ``discrete``. A pixel family's are images and discrete
+    [C, H, W] images (a CNN encodes them), else ``vector``; ``continuous`` where its actions
+    are a Box (a Gaussian policy), else ``discrete``; and whether its observations hold vector
+    entries (FrozenLake's Discrete states do not). A pixel family's are images and discrete
     actions; any other env is built once to see (never stepped)."""
     if family_for(spec).pixel:
-        return "image", "discrete"
+        return EnvKinds("image", "discrete", False)
     info = env_info(spec, env_kwargs)
     space = info.observation_space
     images = any(leaf.kind == "image" for leaf in space.leaves) if isinstance(space, PackedBox) \
         else isinstance(space, gym.spaces.Box) and len(space.shape) == 3
-    return ("image" if images else "vector",
-            "continuous" if isinstance(info.action_space, gym.spaces.Box) else "discrete")
+    return EnvKinds("image" if images else "vector",
+                    "continuous" if isinstance(info.action_space, gym.spaces.Box) else "discrete",
+                    has_vectors(space))
 
 
 def reward_range(spec: str, env: gym.Env, env_kwargs: dict[str, Any] | None = None

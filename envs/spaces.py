@@ -181,6 +181,14 @@ def _bounds(space: gym.Space, kind: str, size: int) -> tuple[np.ndarray, np.ndar
             np.asarray(space.high, np.float64).ravel())  # type: ignore[attr-defined]
 
 
+def has_vectors(space: gym.Space) -> bool:
+    """Whether ``space`` (as ``packed`` gives it) holds vector entries, what --norm-obs
+    normalizes: a Box that is not [C, H, W] images, or a PackedBox with a Box leaf."""
+    if isinstance(space, PackedBox):
+        return any(leaf.kind == "box" for leaf in space.leaves)
+    return isinstance(space, gym.spaces.Box) and len(space.shape) != 3
+
+
 def packed(space: gym.Space) -> gym.Space:
     """``space`` as processes move it: a PackedBox for a Dict or Tuple, else itself."""
     return PackedBox(space) if isinstance(space, STRUCTURED) else space

@@ -39,7 +39,7 @@ from a3c.config.settings import (
     train_config,
 )
 from a3c.errors import UserError
-from envs import env_kinds
+from envs import EnvKinds, env_kinds
 
 DEFAULT = "default"
 FLAG = "flag"
@@ -156,8 +156,15 @@ def kind_layers(algo: str, named: str, values: Mapping[str, Any]
                 ) -> list[tuple[dict[str, Any], str]]:
     """The measured defaults (and labels) of ``algo`` under ``--defaults named`` for the kinds
     of model and of actions the merged raw ``values`` make (presets.kind_defaults_for)."""
-    return kind_defaults_for(algo, named, lambda: model_kind(values),
-                             lambda: action_kind(values))
+    layers = kind_defaults_for(algo, named, lambda: model_kind(values),
+                               lambda: action_kind(values))
+    if any("norm_obs" in layer for layer, _ in layers) and not getattr(
+            _env_kinds(values), "vectors", True):
+        # a measured default, not a user's ask: observations with no vector entry (FrozenLake's
+        # Discrete states) have nothing to normalize, where --norm-obs is an error
+        layers = [({k: v for k, v in layer.items() if k != "norm_obs"}, label)
+                  for layer, label in layers]
+    return layers
 
 
 def model_kind(values: Mapping[str, Any]) -> str | None:
@@ -179,7 +186,7 @@ def action_kind(values: Mapping[str, Any]) -> str | None:
     return kinds[1] if kinds else None
 
 
-def _env_kinds(values: Mapping[str, Any]) -> tuple[str, str] | None:
+def _env_kinds(values: Mapping[str, Any]) -> EnvKinds | None:
     """envs.env_kinds of the env ``values`` name, once per env and kwargs in a process (launch
     resolves twice, its help then the run, and asks both kinds: one build); None when it
     raises (any failure of a user's env: no kind, no guess)."""
@@ -194,7 +201,7 @@ def _env_kinds(values: Mapping[str, Any]) -> tuple[str, str] | None:
     return _KINDS[key]
 
 
-_KINDS: dict[tuple[str, str], tuple[str, str]] = {}  # (env, its kwargs) -> envs.env_kinds
+_KINDS: dict[tuple[str, str], EnvKinds] = {}  # (env, its kwargs) -> envs.env_kinds
 
 
 def _defaults_named(given: Mapping[str, Any]) -> str:

@@ -29,7 +29,7 @@ from a3c.config.schema import ACTIVATIONS, CNN_KINDS, PIXEL_NORMS, TrainConfig
 from a3c.errors import UserError
 from a3c.nn.heads import HEAD_SPACES, ActionHead, head_kind, init_linear, make_head
 from a3c.nn.normalize import RunningNorm
-from envs.spaces import Leaf, PackedBox, mask_segments
+from envs.spaces import Leaf, PackedBox, has_vectors, mask_segments
 
 State = tuple[torch.Tensor, torch.Tensor] | None
 
@@ -418,17 +418,15 @@ def running_norm(cfg: TrainConfig, obs_space: gym.Space) -> RunningNorm | None:
     m = cfg.model
     if not (m.norm_obs or m.norm_reward):
         return None
-    if m.norm_obs and not (isinstance(obs_space, gym.spaces.Box) and not is_image(obs_space)):
-        raise UserError(f"--norm-obs normalizes vector observations, not {obs_space} (pixels "
-                        "are scaled inside the model; see --pixel-norm)")
+    if m.norm_obs and not has_vectors(obs_space):
+        raise UserError(f"--norm-obs normalizes vector observations; {obs_space} has none "
+                        "(pixels are scaled inside the model; see --pixel-norm)")
     slots = None
     if isinstance(obs_space, PackedBox):  # only the vector leaves of a Dict or Tuple
         slots = np.zeros(obs_space.shape, dtype=bool)
         for leaf in obs_space.leaves:
             if leaf.kind == "box":
                 slots[leaf.offset:leaf.offset + leaf.size] = True
-        if m.norm_obs and not slots.any():
-            raise UserError(f"--norm-obs normalizes vector observations; {obs_space} has none")
     return RunningNorm(tuple(obs_space.shape or ()), m.norm_obs, m.norm_reward, slots)
 
 

@@ -149,6 +149,34 @@ def test_the_defaults_of_a_kind_of_actions_sit_over_the_kind_of_model(capsys):
     assert f"entropy bonus coefficient (default: {SETTINGS[name].default})" in text
 
 
+def test_a3c_normalizes_vector_observations_by_default_where_there_are_any(tmp_path):
+    """a3c's MLP on vectors normalizes its observations (``defaults a3c/vector``), a Dict's
+    vector leaves too; an env of Discrete states (FrozenLake) has none, so the default is left
+    out and the run builds, while the same ask as a flag is still an error; a preset keeps its
+    own (the paper's False); an LSTM or a CNN keeps the defaults."""
+    from a3c.nn.models import running_norm
+    from envs import env_info
+
+    r = resolved(parse("--algo", "a3c", "--env", "LunarLander-v3"))
+    assert r.cfg.model.norm_obs and r.sources["norm_obs"] == "defaults a3c/vector"
+    r = resolved(parse("--algo", "a3c", "--env", "tests.dict_env:Pick"))
+    assert r.cfg.model.norm_obs
+    for how in (("--lstm",), ()):
+        env = "LunarLander-v3" if how else "tests.dot_env:Dot"
+        r = resolved(parse("--algo", "a3c", "--env", env, *how))
+        assert not r.cfg.model.norm_obs and r.sources["norm_obs"] == "default", env
+    r = resolved(parse("--algo", "a3c", "--env", "CartPole-v1"))
+    assert not r.cfg.model.norm_obs and r.sources["norm_obs"] == "preset CartPole-v1/a3c"
+    lake = ("--algo", "a3c", "--env", "FrozenLake-v1", "--no-preset")
+    r = resolved(parse(*lake))
+    assert not r.cfg.model.norm_obs and r.sources["norm_obs"] == "default"
+    space = env_info("FrozenLake-v1").observation_space
+    assert running_norm(r.cfg, space) is not None  # --norm-reward's statistics only
+    r = resolved(parse(*lake, "--norm-obs"))
+    with pytest.raises(UserError, match="--norm-obs normalizes vector observations; Discrete"):
+        running_norm(r.cfg, space)
+
+
 def test_env_kwargs_merge_key_by_key_across_the_layers(tmp_path):
     """A flag's env kwargs add to a preset's rather than replace them (DQN's stacked frames
     survive a crop), a later layer's key wins, and the source names every layer it took."""

@@ -1,11 +1,12 @@
 # a3c's presets (asynchronous advantage actor-critic), read by a3c/config/presets.py.
 #
 # Keys: `defaults` is the algorithm's measured defaults (--defaults measured), beneath every
-# preset, file and flag. Every other key is a preset for the env id it names, or for every env
-# of the family it names (a3c envs lists them; `pixel`: every family of 84x84 frames); an
-# env's entry sits on its family's, a family's on `pixel`, and all on the a3c-paper settings
-# they were measured over. One line above each says what measured it; the experiments behind
-# them are in docs/benchmarks/presets.md and the git history.
+# preset, file and flag; `defaults/vector` sits on it for a run whose model is an MLP on
+# vector observations (ppo.yaml has the other kinds). Every other key is a preset for the env
+# id it names, or for every env of the family it names (a3c envs lists them; `pixel`: every
+# family of 84x84 frames); an env's entry sits on its family's, a family's on `pixel`, and all
+# on the a3c-paper settings they were measured over. One line above each says what measured
+# it; the experiments behind them are in docs/benchmarks/presets.md and the git history.
 
 # bench_defaults.py's untuned suite: CartPole solved in 122k-140k env steps, where the paper's RMSProp solved none of it
 defaults:
@@ -14,6 +15,10 @@ defaults:
   max_grad_norm: 0.5
   norm_reward: true
   pixel_norm: frame
+
+# An MLP on vectors, observations normalized: LunarLander-v3 213.5-224.8 greedy at 3M (seeds 1-3; `defaults` alone -40.7), MountainCarContinuous solved 2 of 3 (none)
+defaults/vector:
+  norm_obs: true
 
 # the pixel dot (tests/dot_env.py) found with frame standardization, never with 1/255 in 90 s
 pixel:
