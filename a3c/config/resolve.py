@@ -158,8 +158,8 @@ def kind_layers(algo: str, named: str, values: Mapping[str, Any]
     of model and of actions the merged raw ``values`` make (presets.kind_defaults_for)."""
     layers = kind_defaults_for(algo, named, lambda: model_kind(values),
                                lambda: action_kind(values))
-    if any("norm_obs" in layer for layer, _ in layers) and not getattr(
-            _env_kinds(values), "vectors", True):
+    kinds = _env_kinds(values) if any("norm_obs" in layer for layer, _ in layers) else None
+    if kinds is not None and not kinds.vectors:
         # a measured default, not a user's ask: observations with no vector entry (FrozenLake's
         # Discrete states) have nothing to normalize, where --norm-obs is an error
         layers = [({k: v for k, v in layer.items() if k != "norm_obs"}, label)
