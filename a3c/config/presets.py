@@ -100,6 +100,12 @@ def defaults_for(algo: str, name: str) -> tuple[dict[str, Any], str]:
     return (_copy(values), f"defaults {algo}") if values else ({}, "")
 
 
+def kind_settings(algo: str) -> set[str]:
+    """The settings some entry of ``algo``'s for a kind of model or of actions sets."""
+    table = entries(algorithm(algo).name)
+    return {name for key in KINDED for name in table.get(key, {})}
+
+
 def kind_defaults_for(algo: str, name: str, model: Callable[[], str | None],
                       actions: Callable[[], str | None]) -> list[tuple[dict[str, Any], str]]:
     """The measured defaults of ``algo`` for the run's kind of model, then for its kind of

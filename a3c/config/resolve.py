@@ -23,7 +23,7 @@ from typing import Any
 import yaml
 
 from a3c.config.algorithms import ALGORITHMS, algorithm, check_learner_split
-from a3c.config.presets import defaults_for, kind_defaults_for, preset_for
+from a3c.config.presets import defaults_for, kind_defaults_for, kind_settings, preset_for
 from a3c.config.schema import GROUPS, LaunchOptions, LearnerOptions, TrainConfig
 from a3c.config.settings import (
     SETTINGS,
@@ -114,9 +114,11 @@ def resolve(flags: Mapping[str, Any], *, file: Mapping[str, Any] | None = None,
     _check_file_values(file, file_label)
     layers += [(f"--config {file_label}", file), (FLAG, flags)]
     values, sources = _merge(layers)
-    if not given.get("resume"):
+    if not given.get("resume") and not kind_settings(algo) <= set(given):
         # the defaults of the run's kind of model and of actions, decided on every other
-        # layer, sit on the measured defaults (a3c.config.presets.kind_defaults_for)
+        # layer, sit on the measured defaults (a3c.config.presets.kind_defaults_for); where
+        # the file and flags set all they set (the learner's resolved --config -), the env
+        # is not built to decide (a user's env may allow one construction per process)
         kinds = kind_layers(algo, named, values)
         if kinds:
             values, sources = _merge([layers[0], *(k[::-1] for k in kinds), *layers[1:]])
