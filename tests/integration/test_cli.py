@@ -149,7 +149,7 @@ def test_the_defaults_of_a_kind_of_actions_sit_over_the_kind_of_model(capsys):
     assert f"entropy bonus coefficient (default: {SETTINGS[name].default})" in text
 
 
-def test_a3c_normalizes_vector_observations_by_default_where_there_are_any(tmp_path):
+def test_a3c_normalizes_vector_observations_by_default_where_there_are_any():
     """a3c's MLP on vectors normalizes its observations (``defaults a3c/vector``), a Dict's
     vector leaves too; an env of Discrete states (FrozenLake) has none, so the default is left
     out and the run builds, while the same ask as a flag is still an error; a preset keeps its
@@ -161,10 +161,9 @@ def test_a3c_normalizes_vector_observations_by_default_where_there_are_any(tmp_p
     assert r.cfg.model.norm_obs and r.sources["norm_obs"] == "defaults a3c/vector"
     r = resolved(parse("--algo", "a3c", "--env", "tests.dict_env:Pick"))
     assert r.cfg.model.norm_obs
-    for how in (("--lstm",), ()):
-        env = "LunarLander-v3" if how else "tests.dot_env:Dot"
-        r = resolved(parse("--algo", "a3c", "--env", env, *how))
-        assert not r.cfg.model.norm_obs and r.sources["norm_obs"] == "default", env
+    for args in (("--env", "LunarLander-v3", "--lstm"), ("--env", "tests.dot_env:Dot")):
+        r = resolved(parse("--algo", "a3c", *args))
+        assert not r.cfg.model.norm_obs and r.sources["norm_obs"] == "default", args
     r = resolved(parse("--algo", "a3c", "--env", "CartPole-v1"))
     assert not r.cfg.model.norm_obs and r.sources["norm_obs"] == "preset CartPole-v1/a3c"
     lake = ("--algo", "a3c", "--env", "FrozenLake-v1", "--no-preset")
