@@ -63,14 +63,14 @@ from envs.families import FAMILIES, Family, family_for
 from envs.spaces import (
     STRUCTURED,
     ActionMaskObservation,
-    PackedBox,
     PackObservations,
     has_action_masks,
     has_mask,
     has_vectors,
+    holds_images,
     packed,
 )
-from envs.wrappers import EnvFault, EnvGuard
+from envs.wrappers import EnvFault, EnvGuard, fault_line
 
 # isort: off
 # Each module registers its family; this order is that of `a3c envs`.
@@ -187,8 +187,15 @@ def one_per_process(spec: str, env_kwargs: dict[str, Any] | None = None) -> bool
 
 
 def env_info(spec: str, env_kwargs: dict[str, Any] | None = None) -> EnvInfo:
-    """Spaces and thresholds of ``spec`` (builds one env, never steps it)."""
-    env = make_env(spec, **(env_kwargs or {}))
+    """Spaces and thresholds of ``spec`` (builds one env, never steps it). A constructor that
+    raises is a UserError naming the spec and what it raised, in one line: every process that
+    looks at the env first (learner, eval, export, the API) stops with it, not a traceback."""
+    try:
+        env = make_env(spec, **(env_kwargs or {}))
+    except UserError:
+        raise
+    except Exception as e:  # noqa: BLE001 - any failure of a user's env
+        raise UserError(f"making {spec} failed: {fault_line(e, 'its constructor')}") from e
     try:
         s = env.spec or env.unwrapped.spec  # the outer spec has the TimeLimit make applied
         return EnvInfo(packed(env.observation_space), env.action_space,
@@ -217,9 +224,7 @@ def env_kinds(spec: str, env_kwargs: dict[str, Any] | None = None) -> EnvKinds:
         return EnvKinds("image", "discrete", False)
     info = env_info(spec, env_kwargs)
     space = info.observation_space
-    images = any(leaf.kind == "image" for leaf in space.leaves) if isinstance(space, PackedBox) \
-        else isinstance(space, gym.spaces.Box) and len(space.shape) == 3
-    return EnvKinds("image" if images else "vector",
+    return EnvKinds("image" if holds_images(space) else "vector",
                     "continuous" if isinstance(info.action_space, gym.spaces.Box) else "discrete",
                     has_vectors(space))
 

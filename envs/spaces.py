@@ -72,7 +72,7 @@ def _kind(path: tuple[str | int, ...], space: gym.Space) -> tuple[str, tuple[int
         return "multibinary", tuple(space.shape), ()
     if isinstance(space, gym.spaces.Box):
         shape = tuple(space.shape)
-        if len(shape) == 3:
+        if is_image(space):
             if shape[0] > 4 and shape[-1] <= 4:
                 raise UserError(f"observation key {name!r}: images are [C, H, W]; this one "
                                 f"is {shape} (channels last): transpose it in your env")
@@ -181,12 +181,24 @@ def _bounds(space: gym.Space, kind: str, size: int) -> tuple[np.ndarray, np.ndar
             np.asarray(space.high, np.float64).ravel())  # type: ignore[attr-defined]
 
 
+def is_image(space: gym.Space) -> bool:
+    """[C, H, W] images: a 3-D Box (what envs.make_env gives for pixels; a CNN encodes it)."""
+    return isinstance(space, gym.spaces.Box) and len(space.shape) == 3
+
+
+def holds_images(space: gym.Space) -> bool:
+    """Whether ``space`` (as ``packed`` gives it) is, or holds, [C, H, W] images."""
+    if isinstance(space, PackedBox):
+        return any(leaf.kind == "image" for leaf in space.leaves)
+    return is_image(space)
+
+
 def has_vectors(space: gym.Space) -> bool:
     """Whether ``space`` (as ``packed`` gives it) holds vector entries, what --norm-obs
     normalizes: a Box that is not [C, H, W] images, or a PackedBox with a Box leaf."""
     if isinstance(space, PackedBox):
         return any(leaf.kind == "box" for leaf in space.leaves)
-    return isinstance(space, gym.spaces.Box) and len(space.shape) != 3
+    return isinstance(space, gym.spaces.Box) and not is_image(space)
 
 
 def packed(space: gym.Space) -> gym.Space:

@@ -4,8 +4,9 @@
 the env raises (``raise``), returns a NaN reward (``nan``) or a NaN observation (``nan_obs``),
 or (``hang``) sleeps ``seconds`` once, at the K-th step;
 ``reset_raises`` makes every reset raise; ``construct_raises`` every construction after the
-first of the process (made again after a fault, it cannot be). ``steps_taken`` counts the
-steps of faulted envs' inner CartPoles, for the tests that check a failed step is not booked.
+first of the process (made again after a fault, it cannot be); ``construct_fails`` every one.
+``steps_taken`` counts the steps of faulted envs' inner CartPoles, for the tests that check a
+failed step is not booked.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ CALLS = {"steps": 0, "made": 0}
 class Faulty(gym.Wrapper):
     def __init__(self, fault: str = "raise", every: int = 500, seconds: float = 0.0):
         CALLS["made"] += 1
-        if fault == "construct_raises" and CALLS["made"] > 1:
+        if fault == "construct_fails" or (fault == "construct_raises" and CALLS["made"] > 1):
             raise RuntimeError("the simulator licence server is unreachable")
         super().__init__(gym.make("CartPole-v1"))
         self.fault, self.every, self.seconds = fault, every, seconds

@@ -29,7 +29,7 @@ from a3c.config.schema import ACTIVATIONS, CNN_KINDS, PIXEL_NORMS, TrainConfig
 from a3c.errors import UserError
 from a3c.nn.heads import HEAD_SPACES, ActionHead, head_kind, init_linear, make_head
 from a3c.nn.normalize import RunningNorm
-from envs.spaces import Leaf, PackedBox, has_vectors, mask_segments
+from envs.spaces import Leaf, PackedBox, has_vectors, is_image, mask_segments
 
 State = tuple[torch.Tensor, torch.Tensor] | None
 
@@ -157,11 +157,6 @@ class CNNEncoder(Encoder):
             std = torch.linalg.vector_norm(x, dim=dims, keepdim=True) / math.sqrt(max(n - 1, 1))
             x = x / std.clamp(min=FRAME_STD_FLOOR)
         return x
-
-
-def is_image(obs_space: gym.Space) -> bool:
-    """[C, H, W] observations (what envs.make_env gives for pixels)."""
-    return isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 3
 
 
 def cnn_kind(obs_space: gym.Space, cnn: str = "auto") -> str:

@@ -308,6 +308,19 @@ def test_bad_flag_value_exits_2_without_traceback(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+def test_an_env_whose_constructor_raises_is_one_line_from_launch_and_a_learner(tmp_path):
+    # the launcher and a hand-started learner both look at the env before any worker does
+    faulty = ["--env", "tests.faulty_env:Faulty", "--env-kwargs", '{"fault": "construct_fails"}']
+    line = ("error: making tests.faulty_env:Faulty failed: RuntimeError: the simulator licence "
+            "server is unreachable (in its constructor)")
+    for proc in (cli("launch", *faulty, "--run-dir", str(tmp_path / "a")),
+                 cli("learner", *faulty, "--run-dir", str(tmp_path / "b"),
+                     "--bind", "tcp://127.0.0.1:*")):
+        assert proc.returncode == 2 and proc.stderr.strip() == line, proc.stderr
+        no_traceback(proc)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
 def test_config_file_errors(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("lr: [oops\n")
