@@ -19,8 +19,9 @@ training seconds at most 0.5x SB3's; the env is met when both modes are. ``--mar
 that table as the README has it.
 
 SB3 keeps torch's default thread count (2 here), as a user would run it; ours one thread per
-process. Where SB3 would take more than 20 minutes a cell here (MuJoCo), use ``--seeds 1``
-for those envs and quote the published figures (the README does).
+process. Where SB3 would take more than 20 minutes a cell here (MuJoCo), use ``--sb3-seeds 1``
+for those envs (ours keeps ``--seeds``; a one-seed cell is shown as such, not as +/- 0) and
+quote the published figures (the README does).
 
     pip install -e ".[bench,box2d,mujoco,minatar]"
     python scripts/bench_suite.py --quick --only CartPole-v1,Acrobot-v1      # about 15 minutes
@@ -211,7 +212,7 @@ def verdicts(cells: list[Cell], envs: list[Env], quick: bool) -> list[dict]:
             row[mode] = {"ours": ours.algo, "ours_eval": om, "ours_std": osd,
                          "sb3": sb3.algo, "sb3_eval": sm, "sb3_std": ssd,
                          "wall_ratio": ratio, "met": om >= sm and ratio <= 0.5,
-                         "seeds": len(ours.ok())}
+                         "ours_seeds": len(ours.ok()), "sb3_seeds": len(sb3.ok())}
         else:
             row["met"] = all(row[mode]["met"] for mode in MODES)
             out.append(row)
@@ -222,14 +223,16 @@ def markdown(rows: list[dict]) -> str:
     lines = ["| env | env steps | ours (best, defaults): greedy; sampled | SB3 defaults (best): "
              "greedy; sampled | our training time / SB3's | met: greedy; sampled |",
              "|---|---:|---|---|---:|---|"]
+    def cell(v: dict, who: str) -> str:
+        spread = f"+/- {v[who + '_std']:.1f}" if v[who + "_seeds"] > 1 else "(1 seed)"
+        return f"{v[who]} {v[who + '_eval']:.1f} {spread}"
+
     for r in rows:
         g, s = r["greedy"], r["sampled"]
         ratios = sorted({f"{g['wall_ratio']:.2f}x", f"{s['wall_ratio']:.2f}x"})
         lines.append(
-            f"| {r['env']} | {r['steps']:,} | {g['ours']} {g['ours_eval']:.1f} +/- "
-            f"{g['ours_std']:.1f}; {s['ours']} {s['ours_eval']:.1f} +/- {s['ours_std']:.1f} | "
-            f"{g['sb3']} {g['sb3_eval']:.1f} +/- {g['sb3_std']:.1f}; {s['sb3']} "
-            f"{s['sb3_eval']:.1f} +/- {s['sb3_std']:.1f} | {', '.join(ratios)} | "
+            f"| {r['env']} | {r['steps']:,} | {cell(g, 'ours')}; {cell(s, 'ours')} | "
+            f"{cell(g, 'sb3')}; {cell(s, 'sb3')} | {', '.join(ratios)} | "
             f"{'yes' if g['met'] else 'no'}; {'yes' if s['met'] else 'no'} |")
     return "\n".join(lines)
 
@@ -246,6 +249,8 @@ def main() -> None:
     p.add_argument("--sb3", default="ppo,a2c,dqn,recurrentppo",
                    help="SB3's algorithms to run ('none': ours only)")
     p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--sb3-seeds", type=int, default=0,
+                   help="seeds of SB3's cells (default: --seeds; 1 where a cell takes > 20 min)")
     p.add_argument("--quick", action="store_true", help="one seed, half the budgets")
     p.add_argument("--json", default="", help="also write every result to this file")
     p.add_argument("--markdown", action="store_true", help="print the README's table")
@@ -257,6 +262,7 @@ def main() -> None:
     if unknown:
         p.error(f"unknown envs {unknown}; the suite: {', '.join(by_id)}")
     seeds = 1 if a.quick else a.seeds
+    sb3_seeds = 1 if a.quick else a.sb3_seeds or a.seeds
     ours = [x for x in a.ours.split(",") if x]
     sb3 = [] if a.sb3 == "none" else [x for x in a.sb3.split(",") if x]
     envs = [by_id[n] for n in names]
@@ -269,7 +275,7 @@ def main() -> None:
                [("sb3", x) for x in e.sb3 if x in sb3]
         for who, algo in plan:
             cell = Cell(e.env, who, algo, [])
-            for seed in range(1, seeds + 1):
+            for seed in range(1, (seeds if who == "ours" else sb3_seeds) + 1):
                 cell.results.append(run_ours(algo, e, seed, steps, a.extra) if who == "ours"
                                     else run_sb3(algo, e, seed, steps))
             cells.append(cell)

@@ -100,11 +100,12 @@ def test_bench_suite_judges_the_best_of_each_side_in_each_mode_and_counts_failed
     g, s = row["greedy"], row["sampled"]
     # greedy: a3c's 495 is the best of ours; sampled: ppo's mean of its two good seeds
     assert g["ours"] == "a3c" and g["ours_eval"] == 495.0 and g["wall_ratio"] == 0.05
-    assert s["ours"] == "ppo" and s["ours_eval"] == 490.0 and s["seeds"] == 2
+    assert s["ours"] == "ppo" and s["ours_eval"] == 490.0 and s["ours_seeds"] == 2
     assert g["sb3_eval"] == 490.0 and s["sb3_eval"] == 470.0 and s["wall_ratio"] == 0.35
     assert g["met"] and s["met"] and row["met"]
     assert row["steps"] == cartpole.steps // 2  # --quick halves the budget
-    assert ("| a3c 495.0 +/- 0.0; ppo 490.0 +/- 10.0 | ppo 490.0 +/- 0.0; ppo 470.0 +/- 0.0 "
+    # a one-seed cell (a3c's here; SB3's under --sb3-seeds 1) says so, not +/- 0
+    assert ("| a3c 495.0 (1 seed); ppo 490.0 +/- 10.0 | ppo 490.0 (1 seed); ppo 470.0 (1 seed) "
             "| 0.05x, 0.35x | yes; yes |") in bench.markdown([row])
     cells[2].results[0]["sampled"] = 495.0  # SB3 better when sampled: that mode not met
     row = bench.verdicts(cells, [cartpole], quick=False)[0]
