@@ -191,22 +191,19 @@ def action_kind(values: Mapping[str, Any]) -> str | None:
 def _env_kinds(values: Mapping[str, Any]) -> EnvKinds | None:
     """envs.env_kinds of the env ``values`` name, once per env and kwargs in a process (launch
     resolves twice, its help then the run, and asks both kinds: one build); None when it
-    raises (any failure of a user's env: no kind, no guess; asked once too)."""
+    raises (any failure of a user's env: no kind, no guess)."""
     try:
         kwargs = coerce(SETTINGS["env_kwargs"], values.get("env_kwargs") or {})
-    except UserError:  # said where the settings are checked
-        return None
-    spec = str(values.get("env", TrainConfig.env))
-    key = (spec, repr(sorted(kwargs.items())))
-    if key not in _KINDS:
-        try:
+        spec = str(values.get("env", TrainConfig.env))
+        key = (spec, repr(sorted(kwargs.items())))
+        if key not in _KINDS:
             _KINDS[key] = env_kinds(spec, kwargs)
-        except Exception:  # noqa: BLE001 - any failure of a user's env: no kind, no guess
-            _KINDS[key] = None
+    except Exception:  # noqa: BLE001 - any failure of a user's env: no kind, no guess
+        return None
     return _KINDS[key]
 
 
-_KINDS: dict[tuple[str, str], EnvKinds | None] = {}  # (env, its kwargs) -> envs.env_kinds
+_KINDS: dict[tuple[str, str], EnvKinds] = {}  # (env, its kwargs) -> envs.env_kinds
 
 
 def _defaults_named(given: Mapping[str, Any]) -> str:
