@@ -36,7 +36,7 @@ defaults/vector:
 # 500k 214.9; 205.3 (209.7; 140.8), Pendulum-v1 150k -151.8; -152.6 (-143.7; -157.0), outside
 # the suite InvertedDoublePendulum-v5 200k 9,360; 9,343 (9,360; 8,526), Reacher-v5 200k -7.2;
 # -7.9 (-8.3; -9.1). --norm-obs over it, tried and left: HalfCheetah-v5 1M 5,335 greedy on seed 1
-# of 3 (the others about 1,700, as without), Hopper-v5 -560 sampled, LunarLanderContinuous-v3 -34
+# of 3 (seeds 2-3 about 1,700; without it 1,437), Hopper-v5 -560 sampled, LunarLanderContinuous-v3 -34
 defaults/continuous:
   entropy_coef: 0.0
 
