@@ -19,13 +19,15 @@ BOX = gym.spaces.Box(-1, 1, (5,), np.float32)
 ACT = gym.spaces.Discrete(3)
 
 
+@pytest.mark.parametrize("ends", ["random", "none", "every step"])
 @pytest.mark.parametrize("lstm", [False, True])
-def test_unroll_equals_step_loop_with_random_episode_ends(lstm):
+def test_unroll_equals_step_loop_with_random_episode_ends(lstm, ends):
     torch.manual_seed(0)
     model = actor_critic(BOX, ACT, hidden=[16], lstm=lstm, lstm_size=8)
     t_len, n = 7, 4
     obs = torch.randn(t_len, n, 5)
-    keep = (torch.rand(t_len, n) > 0.3).float()
+    keep = {"random": (torch.rand(t_len, n) > 0.3).float(), "none": torch.ones(t_len, n),
+            "every step": torch.zeros(t_len, n)}[ends]
     state = model.initial_state(n)
     if state is not None:
         state = (torch.randn(n, 8), torch.randn(n, 8))
