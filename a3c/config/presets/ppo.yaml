@@ -23,8 +23,9 @@ defaults:
 # SB3's gradient steps per sample (2,048-sample batches over 2 workers x 8 envs, 10 epochs of
 # 64, a separate value network): LunarLander-v3 evaluation 251 +/- 37 at 1.5M env steps, 473 s
 # (the `defaults` alone: 128.6 at 4.4M). An LSTM or a CNN keeps `defaults`: the learner's
-# unroll bounds it (Recall: 52.9k env steps in 32 s, against 26.9k in 96 s with these; the
-# pixel dot: 9k in 13 s, against not solved in 100 s)
+# step-by-step unroll bounded it (Recall: 52.9k env steps in 32 s, against 26.9k in 96 s with
+# these; the pixel dot: 9k in 13 s, against not solved in 100 s); not measured again since the
+# unroll became one fused call (2026-12-24)
 defaults/vector:
   t_max: 128
   minibatches: 32
