@@ -348,7 +348,8 @@ def _lstm_segments(cell: nn.LSTMCell, x: torch.Tensor, state: tuple[torch.Tensor
     Each env column is cut after its steps with keep 0; the segments lie side by side, padded
     at their ends (which nothing reads), the first of each column starting from ``state`` and
     the others from zeros. The same arithmetic as stepping ``cell`` T times, in one call
-    instead of T (the learner's unroll, 2-5x faster on a CPU for 32-step rollouts).
+    instead of T: forward and backward over 32 steps of 4-16 env columns, 1.6-4.8x faster on
+    one CPU thread (the fewer the columns and the shorter the episodes, the more).
     """
     t_len, n = keep.shape
     device = x.device
