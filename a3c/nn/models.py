@@ -362,7 +362,7 @@ def _lstm_segments(cell: nn.LSTMCell, x: torch.Tensor, state: tuple[torch.Tensor
     count, length = first.numel(), int(pos.max()) + 1
     padded = x.new_zeros(length, count, x.shape[-1])
     padded[pos, segment] = x.transpose(0, 1).reshape(n * t_len, -1)
-    own = segment[torch.arange(n, device=device) * t_len]  # each column's first segment
+    own = segment[::t_len]  # each column's first segment
     h0, c0 = (s.new_zeros(count, cell.hidden_size).index_copy(0, own, s) for s in state)
     weights = [cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh]
     out, _, _ = torch.lstm(padded, (h0[None], c0[None]), weights, True, 1, 0.0,

@@ -21,7 +21,7 @@ ACT = gym.spaces.Discrete(3)
 
 @pytest.mark.parametrize("ends", ["random", "none", "every step"])
 @pytest.mark.parametrize("lstm", [False, True])
-def test_unroll_equals_step_loop_with_random_episode_ends(lstm, ends):
+def test_unroll_equals_step_loop_wherever_episodes_end(lstm, ends):
     torch.manual_seed(0)
     model = actor_critic(BOX, ACT, hidden=[16], lstm=lstm, lstm_size=8)
     t_len, n = 7, 4
