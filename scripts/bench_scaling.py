@@ -183,7 +183,7 @@ def read_status(run_dir: Path) -> dict:
 
 def ceiling_once(grad_path: Path, numel: int, wire_dtype: str, senders: int, seconds: float,
                  tmp: Path, apply_batch: str = "auto", device: str = "cpu",
-                 shards: int = 1) -> dict:
+                 shards: int = 1, warm: float = 5.0) -> dict:
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     run_dir = tmp / f"ceiling-{wire_dtype}-{apply_batch}-{shards}"
@@ -201,7 +201,6 @@ def ceiling_once(grad_path: Path, numel: int, wire_dtype: str, senders: int, sec
     learners = [learner, *helpers]
     ctx = mp.get_context("spawn")
     counts = ctx.Array("l", senders)
-    warm = 5.0
     until = time.monotonic() + 30 + warm + seconds
     procs = [ctx.Process(target=sender, args=(address, i, str(grad_path), wire_dtype, until,
                                              counts)) for i in range(senders)]
@@ -277,7 +276,8 @@ def ceiling(args: argparse.Namespace) -> None:
             for dtype in args.dtypes.split(","):
                 for batch in args.apply_batch.split(","):
                     rows.append(ceiling_once(grad_path, numel, dtype, args.senders,
-                                             args.seconds, tmp, batch, args.device, shards))
+                                             args.seconds, tmp, batch, args.device, shards,
+                                             args.warm))
                     print(json.dumps(rows[-1]), flush=True)
     if args.json:
         return
@@ -389,6 +389,9 @@ def main() -> None:
     ce = sub.add_parser("ceiling", help="gradients/s one learner applies")
     ce.add_argument("--senders", type=int, default=3)
     ce.add_argument("--seconds", type=float, default=20.0)
+    ce.add_argument("--warm", type=float, default=5.0,
+                    help="seconds each cell runs after the learner's 10th update, before it "
+                         "is measured (default: 5)")
     ce.add_argument("--dtypes", default="float32,float16,bfloat16")
     ce.add_argument("--apply-batch", default="1,auto",
                     help="the learner's --apply-batch values to compare (default: 1,auto)")

@@ -129,7 +129,8 @@ def test_bench_scaling_ceiling_prints_one_json_line_a_cell_with_the_learners_cpu
 
     out = subprocess.run([sys.executable, "scripts/bench_scaling.py", "ceiling", "--json",
                           "--dtypes", "float32", "--apply-batch", "1,auto", "--senders", "2",
-                          "--seconds", "2", "--worker-seconds", "0", "--shards", "1,2"],
+                          "--seconds", "1", "--warm", "0.5", "--worker-seconds", "0",
+                          "--shards", "1,2"],
                          capture_output=True, text=True, cwd=ROOT, timeout=300, check=True)
     rows = [json.loads(line) for line in out.stdout.splitlines()]
     assert [(r["shards"], r["apply_batch"]) for r in rows] == [(1, "1"), (1, "auto"),

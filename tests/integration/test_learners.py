@@ -98,17 +98,17 @@ def test_launch_with_two_learners_solves_cartpole(tmp_path, algo):
 def test_a_killed_rank_stops_the_run_and_a_resume_finishes_it(tmp_path):
     run = tmp_path / "run"
     args = ["--workers", "2", "--algo", "ppo", "--learners", "2", "--plain", "--seed", "2",
-            "--target-return", "none", "--total-steps", "60000", "--checkpoint-every", "0.5",
+            "--target-return", "none", "--total-steps", "30000", "--checkpoint-every", "0.5",
             "--eval-episodes", "4"]
     code, out = launch_and_kill(run, args, "rank-1.log")
     assert code == 1, out
     lost = json.loads((run / "summary.json").read_text())
     assert lost["stop_reason"] == "learner_lost" and lost["final_checkpoint_written"], lost
     assert "a learner rank is gone (its connection closed" in lost["error"], lost["error"]
-    assert lost["env_steps"] < 60_000
+    assert lost["env_steps"] < 30_000
     resumed = cli("launch", "--resume", str(run), "--plain", "--workers", "2", timeout=300)
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     s = json.loads((run / "summary.json").read_text())
-    assert s["stop_reason"] == "total_steps" and s["env_steps"] >= 60_000, s
+    assert s["stop_reason"] == "total_steps" and s["env_steps"] >= 30_000, s
     assert s["updates"] > lost["updates"] and s["learners"] == 2
     assert s["resumed_from"] == lost["checkpoint"]

@@ -148,7 +148,10 @@ def test_a_run_checkpoints_every_samples_statistics_and_eval_uses_them(tmp_path)
     run = tmp_path / "run"
     proc = cli("launch", "--workers", "2", "--plain", "--env", "Pendulum-v1", "--algo", "ppo",
                "--norm-obs", "--norm-reward", "--envs-per-worker", "2", "--t-max", "64",
-               "--total-steps", "6000", "--target-return", "none", "--eval-episodes", "2",
+               # the statistics, not the learning: 4 minibatch steps a rollout, not the
+               # preset's 640 (most of this test's 45 s, measured 2026-12-25)
+               "--epochs", "2", "--minibatches", "2", "--total-steps", "6000",
+               "--target-return", "none", "--eval-episodes", "2",
                "--run-dir", str(run), "--bind", f"tcp://127.0.0.1:{free_port()}", timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = json.loads((run / "summary.json").read_text())

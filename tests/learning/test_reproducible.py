@@ -15,11 +15,11 @@ from tests.helpers import cli
 
 RUNS = {
     "a2c": ("--algo", "a2c", "--workers", "2", "--total-steps", "20000"),
-    "ppo": ("--algo", "ppo", "--no-async", "--workers", "2", "--total-steps", "12000"),
+    "ppo": ("--algo", "ppo", "--no-async", "--workers", "2", "--total-steps", "6000"),
     # the workers' reward statistics are merged in slot order, not arrival order (the
     # checkpoint's model holds them, to the last bit)
     "ppo-norm-reward": ("--algo", "ppo", "--no-async", "--workers", "2", "--norm-reward",
-                        "--total-steps", "12000"),
+                        "--total-steps", "6000"),
     "a3c": ("--algo", "a3c", "--workers", "1", "--total-steps", "20000"),
     "qlearn": ("--algo", "qlearn", "--env", "FrozenLake-v1", "--workers", "1",
                "--total-steps", "20000"),
