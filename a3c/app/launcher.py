@@ -303,14 +303,18 @@ class Launcher:
             pass
 
     def _shutdown(self) -> None:
-        """Give the learner time to finish, then workers their stop, then force. Workers of
-        a learner that never listened wait for nothing: they are told to go at once."""
+        """Give the learner time to finish, then workers their stop, then force. Workers
+        the learner's last roster does not hold (a learner that never listened, a run that
+        ended before they joined) wait for nothing: they are told to go at once."""
         self._wait_learner(LEARNER_GRACE_S)
         self.learner.signal(signal.SIGKILL)
+        told = {id(c) for c in [*self.shards, *self._joined()]} if self.listened else set()
         steps = ((None, WORKER_GRACE_S), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0))
-        for sig, grace in steps if self.listened else steps[1:]:
+        for sig, grace in steps:
             deadline = time.monotonic() + grace
             for w in [*self.shards, *self.workers]:
+                if sig is None and id(w) not in told:
+                    continue
                 if sig is not None:
                     w.signal(sig)
                 if w.proc is not None:
@@ -321,6 +325,16 @@ class Launcher:
         for c in [self.learner, *self.shards, *self.workers]:
             if c.proc is not None:
                 c.proc.wait()
+
+    def _joined(self) -> list[Child]:
+        """The workers in this learner's last status (told to stop by it, or about to be)."""
+        status = read_json(self.run.status)
+        if not isinstance(status, dict) or self.learner.proc is None \
+                or status.get("pid") != self.learner.proc.pid:
+            return []
+        names = {row.get("name") for row in status.get("workers", [])
+                 if isinstance(row, dict)}
+        return [w for name, w in zip(self.names, self.workers, strict=True) if name in names]
 
     def _report(self) -> int:
         proc = self.learner.proc

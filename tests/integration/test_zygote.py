@@ -3,6 +3,7 @@ zygote process, each child the ``a3c`` command it was asked for."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 from pathlib import Path
@@ -98,3 +99,37 @@ def test_launch_with_a_dead_zygote_says_so_in_one_line(tmp_path: Path, capsys) -
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "zygote" in err[0] and "Traceback" not in err[0], err
     assert not run_dir.exists()  # the folder it made for the run is gone
+
+
+def test_a_worker_that_never_joined_is_stopped_at_once_when_the_learner_exits(
+        tmp_path: Path, monkeypatch) -> None:
+    """Worker 1 waits for a learner that never comes (another run folder); the run ends
+    without it. The joined worker is told to stop by the learner; the other is sent SIGTERM
+    when the learner exits, not after the grace the joined ones get (made 120 s here)."""
+    import dataclasses
+    import time
+
+    from a3c.app import cli
+    from a3c.app import launcher as launcher_module
+    from a3c.app.launcher import Launcher
+
+    monkeypatch.setattr(launcher_module, "WORKER_GRACE_S", 120.0)
+    run_dir = tmp_path / "run"
+    argv = ["--workers", "2", "--run-dir", str(run_dir), "--bind", "tcp://127.0.0.1:*",
+            "--plain", "--total-steps", "2000", "--target-return", "none",
+            "--eval-episodes", "0"]
+    launcher = Launcher(cli.resolved(cli.launch_parser(argv).parse_args(argv)))
+    lonely = launcher.workers[1]
+    launcher.workers[1] = dataclasses.replace(lonely, argv=[
+        f"--join={tmp_path / 'elsewhere'}" if a.startswith("--join=") else a
+        for a in lonely.argv])
+    assert launcher.workers[1].argv != lonely.argv
+    t0 = time.monotonic()
+    assert launcher.run_all(signals=False) == 0
+    assert time.monotonic() - t0 < 60  # not the 120 s grace
+    s = json.loads((run_dir / "summary.json").read_text())
+    assert s["stop_reason"] == "total_steps", s
+    status = json.loads((run_dir / "status.json").read_text())
+    assert [w["name"] for w in status["workers"]] == [launcher.names[0]], status
+    assert launcher.workers[1].proc is not None and launcher.workers[1].proc.returncode == 0
+    assert "waiting for the learner" in (run_dir / "logs" / "worker-1.log").read_text()
