@@ -27,6 +27,9 @@ quote the published figures (the README does).
     python scripts/bench_suite.py --quick --only CartPole-v1,Acrobot-v1      # about 15 minutes
     python scripts/bench_suite.py --only LunarLander-v3 --ours ppo,a3c --sb3 ppo
     python scripts/bench_suite.py --json suite.json --markdown               # many hours
+
+Our runs' folders (metrics.csv, episodes.csv, checkpoints) are removed once read; ``--keep
+DIR`` keeps each as DIR/ENV-ALGO-seedN, and the JSON names it, for per-seed curves.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -129,8 +134,28 @@ def run_sb3(algo: str, e: Env, seed: int, steps: int) -> dict:
     return json.loads(lines[-1])
 
 
-def run_ours(algo: str, e: Env, seed: int, steps: int, extra: list[str]) -> dict:
-    run_dir = Path(tempfile.mkdtemp(prefix="bench-suite-")) / "run"
+def kept_name(env: str, algo: str, seed: int) -> str:
+    """A kept run's folder name: ``tests.memory_env:Recall``, ppo, 1 -> ``Recall-ppo-seed1``."""
+    return f"{re.sub(r'[^A-Za-z0-9._-]+', '_', env.split(':')[-1])}-{algo}-seed{seed}"
+
+
+def run_ours(algo: str, e: Env, seed: int, steps: int, extra: list[str],
+             keep: Path | None = None) -> dict:
+    """One seed of ours: its evaluations and times. Its run folder is removed once read,
+    or kept under ``keep`` (and named in the result)."""
+    if keep is not None:
+        return _run_ours(algo, e, seed, steps, extra, keep / kept_name(e.env, algo, seed))
+    tmp = Path(tempfile.mkdtemp(prefix="bench-suite-"))
+    try:
+        result = _run_ours(algo, e, seed, steps, extra, tmp / "run")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    result.pop("run_dir", None)  # gone
+    return result
+
+
+def _run_ours(algo: str, e: Env, seed: int, steps: int, extra: list[str],
+              run_dir: Path) -> dict:
     args = ["--workers", "2", "--no-preset", "--env", e.env, "--algo", algo,
             "--seed", str(seed), "--total-steps", str(steps), "--target-return", "none",
             "--eval-episodes", str(EVAL_EPISODES), "--bind", "tcp://127.0.0.1:*"]
@@ -254,6 +279,9 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="one seed, half the budgets")
     p.add_argument("--json", default="", help="also write every result to this file")
     p.add_argument("--markdown", action="store_true", help="print the README's table")
+    p.add_argument("--keep", default="",
+                   help="keep each of our runs' folders under this new or empty folder, as "
+                        "ENV-ALGO-seedN (default: each is removed once its results are read)")
     p.add_argument("extra", nargs="*", help="launch flags for each of our runs, after --")
     a = p.parse_args()
     by_id = {e.env: e for e in SUITE}
@@ -266,6 +294,11 @@ def main() -> None:
     ours = [x for x in a.ours.split(",") if x]
     sb3 = [] if a.sb3 == "none" else [x for x in a.sb3.split(",") if x]
     envs = [by_id[n] for n in names]
+    keep = Path(a.keep) if a.keep else None
+    if keep is not None:
+        if keep.exists() and (not keep.is_dir() or any(keep.iterdir())):
+            p.error(f"--keep {keep}: not an empty folder (a kept run folder is never reused)")
+        keep.mkdir(parents=True, exist_ok=True)
     cells: list[Cell] = []
     print(f"{'env':<26}{'algorithm':<18}{'greedy (seeds)':>20}{'sampled (seeds)':>20}"
           f"{'steps/s':>9}{'train s':>9}", flush=True)
@@ -276,7 +309,8 @@ def main() -> None:
         for who, algo in plan:
             cell = Cell(e.env, who, algo, [])
             for seed in range(1, (seeds if who == "ours" else sb3_seeds) + 1):
-                cell.results.append(run_ours(algo, e, seed, steps, a.extra) if who == "ours"
+                cell.results.append(run_ours(algo, e, seed, steps, a.extra, keep)
+                                    if who == "ours"
                                     else run_sb3(algo, e, seed, steps))
             cells.append(cell)
             print(cell.line(), flush=True)

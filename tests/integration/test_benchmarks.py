@@ -4,6 +4,7 @@ machine's speed (the speeds themselves are the scripts' to print, not a test's t
 from __future__ import annotations
 
 import importlib.util
+import os
 import re
 import subprocess
 import sys
@@ -144,3 +145,32 @@ def test_bench_scaling_ceiling_prints_one_json_line_a_cell_with_the_learners_cpu
         assert r["learner_cpu_ms_per_gradient"] == pytest.approx(
             max(r["cpu_ms_per_gradient_by_shard"]), abs=1e-3)
     assert "Pong CNN-LSTM" in out.stderr
+
+
+def test_bench_suite_removes_our_run_folders_unless_kept(tmp_path):
+    """Without --keep nothing of a run stays in the temporary folder; with it each run folder
+    stays, named, and the JSON points at it; a folder that holds anything is refused."""
+    import json
+
+    def suite(*flags: str) -> subprocess.CompletedProcess:
+        env = {**os.environ, "TMPDIR": str(tmp_path / "tmp")}
+        return subprocess.run(
+            [sys.executable, "scripts/bench_suite.py", "--quick", "--only", "CartPole-v1",
+             "--ours", "ppo", "--sb3", "none", *flags, "--", "--total-steps", "2000"],
+            capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
+
+    (tmp_path / "tmp").mkdir()
+    out = suite("--json", str(tmp_path / "a.json"))
+    assert out.returncode == 0, out.stdout + out.stderr
+    (cell,) = json.loads((tmp_path / "a.json").read_text())
+    assert "error" not in cell["results"][0] and "run_dir" not in cell["results"][0], cell
+    assert list((tmp_path / "tmp").iterdir()) == []
+    keep = tmp_path / "kept"
+    out = suite("--json", str(tmp_path / "b.json"), "--keep", str(keep))
+    assert out.returncode == 0, out.stdout + out.stderr
+    (cell,) = json.loads((tmp_path / "b.json").read_text())
+    assert cell["results"][0]["run_dir"] == str(keep / "CartPole-v1-ppo-seed1")
+    assert (keep / "CartPole-v1-ppo-seed1" / "summary.json").is_file()
+    again = suite("--keep", str(keep))
+    assert again.returncode == 2 and "not an empty folder" in again.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in again.stderr
