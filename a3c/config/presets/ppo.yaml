@@ -24,8 +24,9 @@ defaults:
 # 64, a separate value network): LunarLander-v3 evaluation 251 +/- 37 at 1.5M env steps, 473 s
 # (the `defaults` alone: 128.6 at 4.4M). An LSTM or a CNN keeps `defaults`: the learner's
 # step-by-step unroll bounded it (Recall: 52.9k env steps in 32 s, against 26.9k in 96 s with
-# these; the pixel dot: 9k in 13 s, against not solved in 100 s); not measured again since the
-# unroll became one fused call (2026-12-24)
+# these; the pixel dot: 9k in 13 s, against not solved in 100 s); with the fused unroll
+# (2026-12-25, seed 1, 250k) these reach the memory tasks' 0.9 sooner, 8-21 s against 10-27 s,
+# but a whole budget takes 1.5-1.6x as long (docs/benchmarks/presets.md)
 defaults/vector:
   t_max: 128
   minibatches: 32
