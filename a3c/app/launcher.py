@@ -308,13 +308,13 @@ class Launcher:
         ended before they joined) wait for nothing: they are told to go at once."""
         self._wait_learner(LEARNER_GRACE_S)
         self.learner.signal(signal.SIGKILL)
-        told = {id(c) for c in [*self.shards, *self._joined()]} if self.listened else set()
-        steps = ((None, WORKER_GRACE_S), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0))
-        for sig, grace in steps:
+        graced = [*self.shards, *self._joined()] if self.listened else []
+        everyone = [*self.shards, *self.workers]
+        steps = ((None, WORKER_GRACE_S, graced), (signal.SIGTERM, 2.0, everyone),
+                 (signal.SIGKILL, 2.0, everyone))
+        for sig, grace, group in steps:
             deadline = time.monotonic() + grace
-            for w in [*self.shards, *self.workers]:
-                if sig is None and id(w) not in told:
-                    continue
+            for w in group:
                 if sig is not None:
                     w.signal(sig)
                 if w.proc is not None:

@@ -4,6 +4,7 @@ machine's speed (the speeds themselves are the scripts' to print, not a test's t
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import re
 import subprocess
@@ -126,8 +127,6 @@ def test_bench_scaling_ceiling_prints_one_json_line_a_cell_with_the_learners_cpu
     Pong CNN-LSTM and its CPU time per gradient, as JSON lines only."""
     if importlib.util.find_spec("ale_py") is None:
         pytest.skip("ale_py is not installed (pip install -e '.[all]')")
-    import json
-
     out = subprocess.run([sys.executable, "scripts/bench_scaling.py", "ceiling", "--json",
                           "--dtypes", "float32", "--apply-batch", "1,auto", "--senders", "2",
                           "--seconds", "1", "--warm", "0.5", "--worker-seconds", "0",
@@ -150,8 +149,6 @@ def test_bench_scaling_ceiling_prints_one_json_line_a_cell_with_the_learners_cpu
 def test_bench_suite_removes_our_run_folders_unless_kept(tmp_path):
     """Without --keep nothing of a run stays in the temporary folder; with it each run folder
     stays, named, and the JSON points at it; a folder that holds anything is refused."""
-    import json
-
     def suite(*flags: str) -> subprocess.CompletedProcess:
         env = {**os.environ, "TMPDIR": str(tmp_path / "tmp")}
         return subprocess.run(
