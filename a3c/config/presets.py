@@ -1,16 +1,17 @@
 """Per-env, per-algorithm hyperparameters, kept as data as rl-baselines3-zoo keeps them.
 
 Each algorithm has one file, ``presets/<algo>.yaml``, keyed by env id and by env family. Its
-``defaults`` entry is the algorithm's measured defaults (``--defaults measured``); every other
-entry is a preset. The layers, lowest first: dataclass defaults < the measured defaults (or,
-with ``--defaults a3c-paper``, the dataclass defaults alone, the A3C paper's) < the preset
-for (--env, --algo) < --config file < flags; ``--no-preset`` skips the preset. A preset is
-the a3c-paper settings it was measured over, then ``pixel`` (for families of 84x84 frames),
-then the env's family, then the env id itself. Presets are for speed, the defaults for
-correctness. The files are checked as they are read: an unknown setting, one the algorithm
-does not read or a bad value is an error; a key that names neither a family nor an env a
-family accepts is found by ``unknown_keys`` (the tests run it: checking every env id needs the
-optional families installed).
+``defaults`` entry is the algorithm's measured defaults (``--defaults measured``), with the
+``defaults/<kind>`` entries over it for a kind of model or actions or an env family
+(``kind_defaults_for``); every other entry is a preset. The layers, lowest first: dataclass
+defaults < the measured defaults (or, with ``--defaults a3c-paper``, the dataclass defaults
+alone, the A3C paper's) < the preset for (--env, --algo) < --config file < flags;
+``--no-preset`` skips the preset. A preset is the a3c-paper settings it was measured over,
+then ``pixel`` (for families of 84x84 frames), then the env's family, then the env id itself.
+Presets are for speed, the defaults for correctness. The files are checked as they are read:
+an unknown setting, one the algorithm does not read or a bad value is an error; a key that
+names neither a family nor an env a family accepts is found by ``unknown_keys`` (the tests run
+it: checking every env id needs the optional families installed).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import yaml
 
 from a3c.config.algorithms import ALGORITHMS, algorithm
 from a3c.config.settings import SETTINGS, Setting, check_value, coerce, did_you_mean
+from a3c.errors import UserError
 from envs import FAMILIES, check_spec, family
 
 FOLDER = Path(__file__).with_name("presets")
@@ -31,7 +33,8 @@ MEASURED = "defaults"  # the entry holding the algorithm's measured defaults
 # entries over `defaults` for one kind of model: ``defaults/vector`` (an MLP on vector
 # observations), ``defaults/image`` (a CNN, no LSTM), ``defaults/recurrent`` (--lstm); over
 # those, one for the kind of actions: ``defaults/discrete``, ``defaults/continuous`` (a Box);
-# all beneath presets, files and flags
+# over those, one for the env's family (envs.FAMILIES), e.g. ``defaults/mujoco``; all beneath
+# presets, files and flags
 KINDS = ("vector", "image", "recurrent")
 ACTION_KINDS = ("discrete", "continuous")
 KINDED = tuple(f"{MEASURED}/{k}" for k in KINDS + ACTION_KINDS)
@@ -80,13 +83,24 @@ def entries(algo: str) -> dict[str, dict[str, Any]]:
     return {str(k): dict(v) for k, v in data.items()}
 
 
+def kinded(algo: str) -> list[str]:
+    """The keys of ``algo``'s file above ``defaults``: the kinds of model and of actions
+    (KINDED) and the families' (``defaults/<family>``)."""
+    return [k for k in entries(algo) if k in KINDED or _family_key(k)]
+
+
+def _family_key(key: str) -> bool:
+    head, _, tail = key.partition("/")
+    return head == MEASURED and tail in FAMILIES
+
+
 def paper_settings() -> dict[str, Any]:
     """The dataclass defaults (the A3C paper's optimizer: RMSProp shared by the workers, alpha
     0.99, eps 0.1 inside the square root, lr 7e-4 annealed to 0, clipping at 40; the rest as
     in every version before 2026-12-16) of every setting that some algorithm's measured
     defaults change. ``--defaults a3c-paper`` puts them beneath everything, and every preset
     carries them beneath its own, since presets were measured over them."""
-    names = sorted({k for a in ALGORITHMS for key in (MEASURED, *KINDED)
+    names = sorted({k for a in ALGORITHMS for key in (MEASURED, *kinded(a))
                     for k in entries(a).get(key, {})})
     return {k: SETTINGS[k].default for k in names}
 
@@ -101,18 +115,21 @@ def defaults_for(algo: str, name: str) -> tuple[dict[str, Any], str]:
 
 
 def kind_settings(algo: str) -> set[str]:
-    """The settings some entry of ``algo``'s for a kind of model or of actions sets."""
+    """The settings some entry of ``algo``'s for a kind of model or of actions or for an env
+    family sets."""
     table = entries(algorithm(algo).name)
-    return {name for key in KINDED for name in table.get(key, {})}
+    return {name for key in kinded(algorithm(algo).name) for name in table[key]}
 
 
 def kind_defaults_for(algo: str, name: str, model: Callable[[], str | None],
-                      actions: Callable[[], str | None]) -> list[tuple[dict[str, Any], str]]:
+                      actions: Callable[[], str | None], env: str = ""
+                      ) -> list[tuple[dict[str, Any], str]]:
     """The measured defaults of ``algo`` for the run's kind of model, then for its kind of
-    actions (each over the one before, all over ``defaults_for``'s), each with its label, e.g.
-    ``defaults ppo/vector``, ``defaults ppo/continuous``; none under ``--defaults a3c-paper``.
+    actions, then for the family of ``env`` (each over the one before, all over
+    ``defaults_for``'s), each with its label, e.g. ``defaults ppo/vector``, ``defaults
+    ppo/continuous``, ``defaults ppo/mujoco``; none under ``--defaults a3c-paper``.
     ``model()`` and ``actions()`` (either may build the env) are asked only where ``algo`` has
-    entries of that axis."""
+    entries of that axis; the family is read from the spec's text."""
     table = entries(algorithm(algo).name)
     if name == PAPER:
         return []
@@ -124,6 +141,12 @@ def kind_defaults_for(algo: str, name: str, model: Callable[[], str | None],
         values = table.get(f"{MEASURED}/{kind}", {}) if kind else {}
         if values:
             out.append((_copy(values), f"defaults {algo}/{kind}"))
+    try:
+        fam = family(env).name if env else ""
+    except UserError:  # no family accepts it: the learner reports it, as without kinds
+        fam = ""
+    if table.get(f"{MEASURED}/{fam}"):
+        out.append((_copy(table[f"{MEASURED}/{fam}"]), f"defaults {algo}/{fam}"))
     return out
 
 
@@ -147,7 +170,7 @@ def unknown_keys(algo: str) -> list[str]:
     claims (a misspelt env id would never be used)."""
     out = []
     for key in entries(algo):
-        if key in (MEASURED, *KINDED, PIXEL) or key in FAMILIES:
+        if key in (MEASURED, *KINDED, PIXEL) or key in FAMILIES or _family_key(key):
             continue
         try:
             check_spec(key)

@@ -157,9 +157,11 @@ def _merge(layers: list[tuple[str, Mapping[str, Any]]]) -> tuple[dict[str, Any],
 def kind_layers(algo: str, named: str, values: Mapping[str, Any]
                 ) -> list[tuple[dict[str, Any], str]]:
     """The measured defaults (and labels) of ``algo`` under ``--defaults named`` for the kinds
-    of model and of actions the merged raw ``values`` make (presets.kind_defaults_for)."""
+    of model and of actions the merged raw ``values`` make and their env's family
+    (presets.kind_defaults_for)."""
     layers = kind_defaults_for(algo, named, lambda: model_kind(values),
-                               lambda: action_kind(values))
+                               lambda: action_kind(values),
+                               str(values.get("env", TrainConfig.env)))
     kinds = _env_kinds(values) if any("norm_obs" in layer for layer, _ in layers) else None
     if kinds is not None and not kinds.vectors:
         # a measured default, not a user's ask: observations with no vector entry (FrozenLake's
@@ -282,8 +284,8 @@ def describe(r: Resolved) -> str:
         rows.append((title, names))
     width = max(len(n) for n in SETTINGS) + 2
     base = (f"the run's config.yaml ({r.learner.resume})" if r.learner.resume
-            else f"defaults < --defaults {r.cfg.defaults} (< its kinds of model and actions) "
-            "< preset")
+            else f"defaults < --defaults {r.cfg.defaults} (< its kinds of model and actions, "
+            "its family) < preset")
     lines = [f"# {r.cfg.algo} on {r.cfg.env}: {base} < --config < flags"]
     for title, names in rows:
         lines.append(f"{title}:")

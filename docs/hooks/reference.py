@@ -246,8 +246,9 @@ def algorithm(name: str) -> str:
     table = entries(name)
     notes = _preset_notes(name)
     out += ["", "### Its presets", "", f"`a3c/config/presets/{name}.yaml`; `defaults` is "
-            "its measured defaults, beneath every preset.", "", "| entry | settings | measured |",
-            "|---|---|---|"]
+            "its measured defaults, beneath every preset, and `defaults/KIND` those over it "
+            "for a kind of model or of actions or for an env family.", "",
+            "| entry | settings | measured |", "|---|---|---|"]
     for key, values in table.items():
         shown = ", ".join(f"`{k}={_cell(v)[1:-1]}`" for k, v in values.items())
         out.append(f"| `{key}` | {shown} | {_text(notes.get(key, ''))} |")

@@ -149,6 +149,40 @@ def test_the_defaults_of_a_kind_of_actions_sit_over_the_kind_of_model(capsys):
     assert f"entropy bonus coefficient (default: {SETTINGS[name].default})" in text
 
 
+def test_the_defaults_of_an_env_family_sit_over_the_kinds(capsys, monkeypatch):
+    """PPO's defaults for the MuJoCo family (observations normalized) apply to its envs, read
+    from the spec's text, over the kinds of model and actions (both still labelled), never to
+    another family's Box env, never over a preset's own or a flag, not under --defaults
+    a3c-paper; --help shows them for the env it names. Any algorithm's file may hold one."""
+    from a3c.config import presets
+
+    assert entries("ppo")["defaults/mujoco"] == {"norm_obs": True}
+    r = resolved(parse("--algo", "ppo", "--env", "Hopper-v5", "--no-preset"))
+    assert r.cfg.model.norm_obs and r.sources["norm_obs"] == "defaults ppo/mujoco"
+    assert r.sources["entropy_coef"] == "defaults ppo/continuous"
+    assert r.sources["epochs"] == "defaults ppo/vector"
+    for how in (("--env", "LunarLanderContinuous-v3", "--no-preset"),
+                ("--env", "Hopper-v5", "--no-preset", "--no-norm-obs"),
+                ("--env", "Hopper-v5", "--no-preset", "--defaults", "a3c-paper")):
+        r = resolved(parse("--algo", "ppo", *how))
+        assert not r.cfg.model.norm_obs, how
+    r = resolved(parse("--algo", "ppo", "--env", "HalfCheetah-v5"))
+    assert r.cfg.model.norm_obs and r.sources["norm_obs"] == "preset HalfCheetah-v5/ppo"
+    text = " ".join(launch_help(capsys, "--algo", "ppo", "--no-preset", "--env",
+                                "Walker2d-v5").split())
+    assert "--norm-obs, --no-norm-obs normalize vector observations" in text
+    assert "(default: True)" in text.split("--norm-obs, --no-norm-obs")[1].split("--")[0]
+    # the family's entry is over the kind of actions' where both set a setting
+    table = {**entries("a2c"), "defaults/mujoco": {"entropy_coef": 0.5},
+             "defaults/continuous": {"entropy_coef": 0.25}}
+    monkeypatch.setattr(presets, "entries", lambda algo: table if algo == "a2c"
+                        else entries(algo))
+    r = resolved(parse("--algo", "a2c", "--env", "Hopper-v5", "--no-preset"))
+    assert r.cfg.ac.entropy_coef == 0.5 and r.sources["entropy_coef"] == "defaults a2c/mujoco"
+    r = resolved(parse("--algo", "a2c", "--env", "Pendulum-v1", "--no-preset"))
+    assert r.cfg.ac.entropy_coef == 0.25
+
+
 def test_a3c_normalizes_vector_observations_by_default_where_there_are_any():
     """a3c's MLP on vectors normalizes its observations (``defaults a3c/vector``), a Dict's
     vector leaves too; an env of Discrete states (FrozenLake) has none, so the default is left

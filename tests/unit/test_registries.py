@@ -138,9 +138,12 @@ def test_every_preset_entry_is_read_by_its_algorithm_and_names_a_family_or_an_en
 
 
 def test_a_preset_key_that_names_no_family_and_no_env_is_found(monkeypatch):
-    table = {**entries("a3c"), "CartPol-v1": {"lr": 0.1}, "minatr": {"lr": 0.1}}
+    table = {**entries("a3c"), "CartPol-v1": {"lr": 0.1}, "minatr": {"lr": 0.1},
+             "defaults/mujoco": {"lr": 0.1}, "defaults/mujco": {"lr": 0.1}}
     monkeypatch.setattr(presets, "entries", lambda algo: table)
-    assert unknown_keys("a3c") == ["CartPol-v1", "minatr"]
+    assert unknown_keys("a3c") == ["CartPol-v1", "minatr", "defaults/mujco"]
+    # a family's settings are among the kinds': resolve decides them unless flags set all
+    assert "lr" in presets.kind_settings("a3c")
 
 
 def test_the_kinds_of_model_and_actions_are_decided_on_one_build_of_the_env_per_process(

@@ -3,7 +3,8 @@
 # Keys: `defaults` is the algorithm's measured defaults (--defaults measured), beneath every
 # preset, file and flag; `defaults/vector`, `defaults/image` and `defaults/recurrent` sit on
 # it for a run whose model is an MLP on vectors, a CNN without an LSTM, or has an LSTM, and
-# `defaults/discrete` or `defaults/continuous` on those for its kind of actions. Every
+# `defaults/discrete` or `defaults/continuous` on those for its kind of actions, and
+# `defaults/FAMILY` (a family `a3c envs` lists) on those for the env's family. Every
 # other key is a preset for the env id it names, or for every env of the family it names (a3c
 # envs lists them; `pixel`: every family of 84x84 frames); an env's entry sits on its
 # family's, a family's on `pixel`, and all on the a3c-paper settings they were measured over.
@@ -37,10 +38,19 @@ defaults/vector:
 # Seed 1, no preset, greedy; sampled evaluation against entropy 0.01: LunarLanderContinuous-v3
 # 500k 214.9; 205.3 (209.7; 140.8), Pendulum-v1 150k -151.8; -152.6 (-143.7; -157.0), outside
 # the suite InvertedDoublePendulum-v5 200k 9,360; 9,343 (9,360; 8,526), Reacher-v5 200k -7.2;
-# -7.9 (-8.3; -9.1). --norm-obs over it, tried and left: HalfCheetah-v5 1M 5,335 greedy on seed 1
-# of 3 (seeds 2-3 about 1,700; without it 1,437), Hopper-v5 -560 sampled, LunarLanderContinuous-v3 -34
+# -7.9 (-8.3; -9.1). --norm-obs over it costs LunarLanderContinuous-v3 34 greedy (below SB3's
+# defaults there), so it is the MuJoCo family's alone (below)
 defaults/continuous:
   entropy_coef: 0.0
+
+# MuJoCo robots: observations normalized (the zoo's and CleanRL's MuJoCo PPO), over
+# `defaults/continuous`. 1M env steps, greedy; sampled, against without: HalfCheetah-v5 seeds
+# 1-3 2,924.6; 2,643.1 (1,437.5; 1,332.0; SB3's defaults 1,462.9), Hopper-v5 seeds 1-3
+# 2,401.1; 1,833.3 (3,017.7; 2,151.6; SB3 1,601.5), outside the suite Walker2d-v5 seed 1
+# 5,281.0; 4,027.5 (2,937.5; 2,160.3), Swimmer-v5 44.8; 47.1
+# (39.3; 37.4) (docs/benchmarks/presets.md)
+defaults/mujoco:
+  norm_obs: true
 
 # CleanRL's Atari settings on the CNN-LSTM: Mario 1-1 flag in 55% of 20 evaluation episodes after 60 min
 pixel:
