@@ -45,7 +45,7 @@ defaults/continuous:
 
 # MuJoCo robots: observations normalized (the zoo's and CleanRL's MuJoCo PPO), over
 # `defaults/continuous`. 1M env steps, greedy; sampled, against without: HalfCheetah-v5 seeds
-# 1-3 2,924.6; 2,643.1 (1,437.5; 1,332.0; SB3's defaults 1,462.9), Hopper-v5 seeds 1-3
+# 1-3 2,924.6; 2,643.1 (1,437.5; 1,332.0; SB3's defaults 1,461.7), Hopper-v5 seeds 1-3
 # 2,401.1; 1,833.3 (3,017.7; 2,151.6; SB3 1,601.5), outside the suite Walker2d-v5 seed 1
 # 5,281.0; 4,027.5 (2,937.5; 2,160.3), Swimmer-v5 44.8; 47.1
 # (39.3; 37.4) (docs/benchmarks/presets.md)
