@@ -117,12 +117,13 @@ def defaults_for(algo: str, name: str) -> tuple[dict[str, Any], str]:
 def kind_settings(algo: str) -> set[str]:
     """The settings some entry of ``algo``'s for a kind of model or of actions or for an env
     family sets."""
-    table = entries(algorithm(algo).name)
-    return {name for key in kinded(algorithm(algo).name) for name in table[key]}
+    name = algorithm(algo).name
+    table = entries(name)
+    return {setting for key in kinded(name) for setting in table[key]}
 
 
 def kind_defaults_for(algo: str, name: str, model: Callable[[], str | None],
-                      actions: Callable[[], str | None], env: str = ""
+                      actions: Callable[[], str | None], env: str
                       ) -> list[tuple[dict[str, Any], str]]:
     """The measured defaults of ``algo`` for the run's kind of model, then for its kind of
     actions, then for the family of ``env`` (each over the one before, all over
@@ -134,20 +135,24 @@ def kind_defaults_for(algo: str, name: str, model: Callable[[], str | None],
     if name == PAPER:
         return []
     out = []
-    for kinds, which in ((KINDS, model), (ACTION_KINDS, actions)):
+    axes = ((KINDS, model), (ACTION_KINDS, actions), (tuple(FAMILIES), lambda: _family(env)))
+    for kinds, which in axes:
         if not any(f"{MEASURED}/{k}" in table for k in kinds):
             continue
         kind = which()
         values = table.get(f"{MEASURED}/{kind}", {}) if kind else {}
         if values:
             out.append((_copy(values), f"defaults {algo}/{kind}"))
-    try:
-        fam = family(env).name if env else ""
-    except UserError:  # no family accepts it: the learner reports it, as without kinds
-        fam = ""
-    if table.get(f"{MEASURED}/{fam}"):
-        out.append((_copy(table[f"{MEASURED}/{fam}"]), f"defaults {algo}/{fam}"))
     return out
+
+
+def _family(env: str) -> str | None:
+    """The name of ``env``'s family; None where no family accepts it (its error is the
+    learner's to report, as for the other kinds)."""
+    try:
+        return family(env).name
+    except UserError:
+        return None
 
 
 def preset_for(env: str, algo: str) -> tuple[dict[str, Any], str]:
@@ -169,8 +174,9 @@ def unknown_keys(algo: str) -> list[str]:
     """Keys of ``algo``'s file that name neither an entry kind, a family nor an env a family
     claims (a misspelt env id would never be used)."""
     out = []
+    known = {MEASURED, PIXEL, *kinded(algo), *FAMILIES}
     for key in entries(algo):
-        if key in (MEASURED, *KINDED, PIXEL) or key in FAMILIES or _family_key(key):
+        if key in known:
             continue
         try:
             check_spec(key)
